@@ -85,3 +85,48 @@ class ArmCommand:
 
     q: JointVector
     jaw: float
+
+
+@dataclass(frozen=True, slots=True)
+class CommandHalf:
+    """A received arm command frame (the simulator and recorders read these)."""
+
+    t: float
+    first_joint: int
+    q: JointVector
+    mode: int
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAux:
+    t: float
+    jaw: float
+    mode: int
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRecord:
+    """A received daemon heartbeat."""
+
+    t: float
+    mode: int
+    faults: int
+    age_master: float
+    age_feedback: float
+    age_nav: float
+    rejects: int
+    counter: int
+
+
+Record = (
+    MasterArmHalf
+    | MasterAux
+    | ArmFeedbackHalf
+    | ArmFeedbackAux
+    | NavSample
+    | CommandHalf
+    | CommandAux
+    | StatusRecord
+)

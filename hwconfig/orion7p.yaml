@@ -1,0 +1,47 @@
+# orion-daemon hardware configuration for a Schilling Orion 7P on its ROV.
+# Every number here is a property of this vehicle and arm, not of the code:
+# change it here. Paths are relative to this file. Units: m, rad, s, Hz.
+version: 1
+
+arm:
+  urdf: orion7p.urdf
+  tool_frame: tool_link
+  # Order = order on the wire (J1..J6). Limits from the Orion 7P data (see
+  # docs/can-frames.md); acceleration and jerk are conservative for hydraulics.
+  joints:
+    - {name: azimuth,  min: -1.0472, max: 1.0472, velocity: 0.17, acceleration: 0.6, jerk: 3.0}
+    - {name: shoulder, min: -1.5708, max: 1.5708, velocity: 0.17, acceleration: 0.6, jerk: 3.0}
+    - {name: elbow,    min: -1.5708, max: 1.0472, velocity: 0.15, acceleration: 0.6, jerk: 3.0}
+    - {name: roll,     min: -2.3562, max: 2.3562, velocity: 0.25, acceleration: 0.8, jerk: 4.0}
+    - {name: pitch,    min: -1.5708, max: 1.5708, velocity: 0.30, acceleration: 0.8, jerk: 4.0}
+    - {name: wrist,    min: -6.2832, max: 6.2832, velocity: 0.15, acceleration: 0.6, jerk: 3.0}
+  jaw: {min: 0.0, max: 0.097}
+  home: [0.0, 1.2, -1.2, 0.0, 1.2, 0.0]
+  # vehicleMarm: arm base on the vehicle (lever arm ~1.5 m).
+  mount:
+    xyz: [1.3, -0.5, -0.615]
+    rpy: [0.0, 0.0, 0.0]
+
+can:
+  dbc: orion7p.dbc
+  buses:
+    arm: {interface: socketcan, channel: can0, bitrate: 1000000}
+    nav: {interface: socketcan, channel: can1, bitrate: 500000}
+  master:   {bus: arm, period_s: 0.01, timeout_s: 0.1}
+  feedback: {bus: arm, period_s: 0.01, timeout_s: 0.1}
+  nav:      {bus: nav, period_s: 0.2,  timeout_s: 1.0}
+  command:  {bus: arm}
+  status:   {bus: arm}
+  reject_log_interval_s: 5.0
+
+tasks:
+  command_hz: 100.0
+  compensation_hz: 50.0
+  predictor_hz: 50.0
+  status_hz: 10.0
+
+control:
+  socket: /run/orion-daemon/control.sock
+
+logging:
+  level: info

@@ -1,0 +1,253 @@
+"""The CAN edge: the only module that imports python-can.
+
+It opens the configured buses, receives through one ``can.Notifier`` per bus
+on the running asyncio loop (SocketCAN: the socket's descriptor is watched
+with ``loop.add_reader``; descriptor-less buses such as python-can's virtual
+bus take Notifier's thread path), decodes each frame with the codec and hands
+typed records to a sink. Rejections are counted per reason and logged at a
+limited rate; nothing raised by a bad frame or a bus error reaches the loop,
+and a Notifier whose receive thread died is restarted.
+
+In virtual time (tests, the in-process simulator) a bus must not deliver from
+a thread, so :meth:`CanEdge.pump` drains every bus synchronously instead; the
+virtual clock calls it each time the loop settles.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import time
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import structlog
+
+from orion_daemon.codec import Codec, CounterCheck, Reason, Rejected
+from orion_daemon.config import BusConfig
+from orion_daemon.errors import BusError
+from orion_daemon.records import Record
+
+RecordSink = Callable[[Record], None]
+
+
+@dataclass
+class EdgeStats:
+    """Counters of everything that crossed (or failed to cross) the edge."""
+
+    received: int = 0
+    accepted: int = 0
+    rejected: collections.Counter[str] = field(default_factory=collections.Counter)
+    sent: int = 0
+    tx_errors: int = 0
+    bus_errors: int = 0
+    notifier_restarts: int = 0
+    #: kernel receive timestamp -> handled, seconds (real time only), last value
+    rx_latency_s: float = 0.0
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+
+class _Listener(can.Listener):
+    def __init__(self, edge: CanEdge, bus: str) -> None:
+        self._edge = edge
+        self._bus = bus
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._edge.handle_message(self._bus, msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._edge.note_bus_error(self._bus, exc)
+
+
+class CanEdge:
+    """Buses, reception and transmission for one process."""
+
+    def __init__(
+        self,
+        buses: Mapping[str, BusConfig],
+        codec: Codec,
+        now: Callable[[], float],
+        sink: RecordSink,
+        listen: Mapping[str, Collection[str]],
+        *,
+        counters: CounterCheck | None = None,
+        reject_log_interval_s: float = 5.0,
+        log: Any = None,
+    ) -> None:
+        self._cfg = dict(buses)
+        self._codec = codec
+        self._now = now
+        self._sink = sink
+        self._counters = counters
+        self._log = log or structlog.get_logger("orion.can")
+        self._reject_log_interval_s = reject_log_interval_s
+        self._last_reject_log: dict[Reason, float] = {}
+        self._suppressed: collections.Counter[Reason] = collections.Counter()
+        # Per bus: frame ID -> accepted (a role this process listens to on that bus).
+        self._accept: dict[str, frozenset[int]] = {
+            bus: frozenset(codec.frame_id(role) for role in roles) for bus, roles in listen.items()
+        }
+        self._buses: dict[str, can.BusABC] = {}
+        self._notifiers: dict[str, can.Notifier] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.stats = EdgeStats()
+
+    # --------------------------------------------------------------- lifecycle
+    def open(self) -> None:
+        """Open every configured bus; any failure closes what was opened and raises BusError."""
+        for name, bc in self._cfg.items():
+            try:
+                bus = can.Bus(
+                    interface=bc.interface,
+                    channel=bc.channel,
+                    bitrate=bc.bitrate,
+                    receive_own_messages=False,
+                )
+            except Exception as exc:  # python-can raises many types for an absent interface
+                self.close()
+                raise BusError(
+                    f"bus {name!r}: cannot open {bc.interface} channel {bc.channel!r}: {exc}"
+                ) from exc
+            self._buses[name] = bus
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Start receiving through a Notifier per bus on ``loop``."""
+        self._loop = loop
+        for name in self._buses:
+            self._start_notifier(name)
+
+    def _start_notifier(self, name: str) -> None:
+        assert self._loop is not None
+        self._notifiers[name] = can.Notifier(
+            self._buses[name], [_Listener(self, name)], timeout=0.1, loop=self._loop
+        )
+
+    def supervise(self) -> None:
+        """Restart any Notifier whose receive thread died on a bus error."""
+        for name, notifier in list(self._notifiers.items()):
+            if notifier.exception is not None:
+                notifier.stop(timeout=0.5)
+                self.stats.notifier_restarts += 1
+                self._log.warning("can_receive_restarted", bus=name, error=str(notifier.exception))
+                self._start_notifier(name)
+
+    def pump(self) -> int:
+        """Drain every bus synchronously (virtual time); returns frames handled."""
+        n = 0
+        for name, bus in self._buses.items():
+            while True:
+                try:
+                    msg = bus.recv(0)
+                except Exception as exc:
+                    self.note_bus_error(name, exc)
+                    break
+                if msg is None:
+                    break
+                self.handle_message(name, msg)
+                n += 1
+        return n
+
+    def close(self) -> None:
+        """Stop reception and shut every bus down; safe to call twice."""
+        for notifier in self._notifiers.values():
+            try:
+                notifier.stop(timeout=1.0)
+            except Exception as exc:  # closing must go on for the other buses
+                self._log.warning("can_notifier_stop_failed", error=str(exc))
+        self._notifiers.clear()
+        for name, bus in self._buses.items():
+            try:
+                bus.shutdown()
+            except Exception as exc:
+                self._log.warning("can_bus_shutdown_failed", bus=name, error=str(exc))
+        self._buses.clear()
+
+    @property
+    def bus_configs(self) -> Mapping[str, BusConfig]:
+        return self._cfg
+
+    @property
+    def is_open(self) -> bool:
+        return bool(self._buses)
+
+    def fileno_of(self, name: str) -> int:
+        """The bus's descriptor (-1 where it has none, e.g. the virtual bus)."""
+        try:
+            return int(self._buses[name].fileno())
+        except NotImplementedError:
+            return -1
+
+    # ----------------------------------------------------------------- receive
+    def handle_message(self, bus: str, msg: can.Message) -> None:
+        """Decode one received frame and pass the record on; never raises."""
+        self.stats.received += 1
+        try:
+            result = self._decode(bus, msg)
+            if isinstance(result, Rejected):
+                self._reject(bus, result)
+                return
+            self.stats.accepted += 1
+            self._sink(result)
+        except Exception as exc:  # a bug above the edge must not stop reception
+            self.stats.rejected["internal_error"] += 1
+            self._log.exception("can_record_handler_failed", bus=bus, error=str(exc))
+
+    def _decode(self, bus: str, msg: can.Message) -> Record | Rejected:
+        fid = int(msg.arbitration_id)
+        if msg.is_error_frame:
+            return Rejected(Reason.ERROR_FRAME, fid, "error frame")
+        if msg.is_remote_frame:
+            return Rejected(Reason.REMOTE_FRAME, fid, "remote frame")
+        if msg.is_extended_id or fid not in self._accept.get(bus, ()):
+            return Rejected(Reason.UNKNOWN_ID, fid, f"ID {fid:#x} not expected on bus {bus}")
+        if msg.timestamp:
+            self.stats.rx_latency_s = time.time() - float(msg.timestamp)
+        return self._codec.decode(fid, msg.data, self._now(), self._counters)
+
+    def _reject(self, bus: str, rej: Rejected) -> None:
+        self.stats.rejected[rej.reason.value] += 1
+        now = self._now()
+        last = self._last_reject_log.get(rej.reason)
+        if last is not None and now - last < self._reject_log_interval_s:
+            self._suppressed[rej.reason] += 1
+            return
+        self._last_reject_log[rej.reason] = now
+        suppressed = self._suppressed.pop(rej.reason, 0)
+        self._log.warning(
+            "can_frame_rejected",
+            bus=bus,
+            reason=rej.reason.value,
+            frame_id=f"{rej.frame_id:#x}",
+            detail=rej.detail,
+            suppressed_since_last=suppressed,
+            total=self.stats.rejected[rej.reason.value],
+        )
+
+    def note_bus_error(self, bus: str, exc: BaseException) -> None:
+        self.stats.bus_errors += 1
+        self._log.warning("can_bus_error", bus=bus, error=str(exc))
+
+    # -------------------------------------------------------------------- send
+    def send(self, bus: str, frame_id: int, data: bytes) -> bool:
+        """Send one frame without blocking; a failure is counted, not raised."""
+        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
+        try:
+            self._buses[bus].send(msg, timeout=0)
+        except Exception as exc:  # tx queue full, bus down: count it, keep running
+            self.stats.tx_errors += 1
+            if self.stats.tx_errors in (1, 10, 100) or self.stats.tx_errors % 1000 == 0:
+                self._log.warning(
+                    "can_send_failed",
+                    bus=bus,
+                    frame_id=f"{frame_id:#x}",
+                    error=str(exc),
+                    total=self.stats.tx_errors,
+                )
+            return False
+        self.stats.sent += 1
+        return True

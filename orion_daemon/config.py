@@ -1,0 +1,249 @@
+"""Hardware configuration: loaded once, validated at the door, frozen afterwards.
+
+``load_config(path)`` parses ``hwconfig/orion7p.yaml`` into :class:`Config`
+and cross-checks it against the DBC (every frame the config names exists and
+has the signals the codec needs, with ranges that cover the joint limits) and
+the URDF (joint names and order). Any problem is one ``ConfigError`` naming
+file, key, value and expectation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from orion_daemon.errors import ConfigError
+from orion_daemon.limits import JointLimit
+from orion_daemon.schema import Invalid, check_positive, load_dataclass, read_yaml
+
+CONFIG_VERSION = 1
+
+
+@dataclass(frozen=True, slots=True)
+class BusConfig:
+    """One CAN channel as python-can opens it."""
+
+    interface: str
+    channel: str
+    bitrate: int = 1_000_000
+
+    def check(self) -> None:
+        if not self.interface:
+            raise Invalid("interface", self.interface, "a python-can interface name")
+        if not self.channel:
+            raise Invalid("channel", self.channel, "a channel name such as can0")
+        check_positive("bitrate", self.bitrate, "a bitrate > 0 bit/s")
+
+
+@dataclass(frozen=True, slots=True)
+class InputStream:
+    """A stream the daemon reads: which bus, how often it should arrive, when it is stale."""
+
+    bus: str
+    period_s: float
+    timeout_s: float
+
+    def check(self) -> None:
+        check_positive("period_s", self.period_s, "a frame period > 0 s")
+        if not self.timeout_s > self.period_s:
+            raise Invalid("timeout_s", self.timeout_s, f"a timeout > period_s ({self.period_s} s)")
+
+
+@dataclass(frozen=True, slots=True)
+class OutputStream:
+    bus: str
+
+
+@dataclass(frozen=True, slots=True)
+class FrameNames:
+    """DBC message name for every frame role the daemon reads or writes."""
+
+    master_a: str = "MASTER_ARM_A"
+    master_b: str = "MASTER_ARM_B"
+    master_aux: str = "MASTER_AUX"
+    feedback_a: str = "ARM_FB_A"
+    feedback_b: str = "ARM_FB_B"
+    feedback_aux: str = "ARM_FB_AUX"
+    command_a: str = "ARM_CMD_A"
+    command_b: str = "ARM_CMD_B"
+    command_aux: str = "ARM_CMD_AUX"
+    nav_pos_xy: str = "NAV_POS_XY"
+    nav_pos_z: str = "NAV_POS_Z"
+    nav_attitude: str = "NAV_ATTITUDE"
+    nav_velocity: str = "NAV_VELOCITY"
+    status: str = "DAEMON_STATUS"
+
+    def roles(self) -> dict[str, str]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@dataclass(frozen=True, slots=True)
+class CanConfig:
+    dbc: Path
+    buses: dict[str, BusConfig]
+    master: InputStream
+    feedback: InputStream
+    nav: InputStream
+    command: OutputStream
+    status: OutputStream
+    frames: FrameNames = field(default_factory=FrameNames)
+    #: Optional ID overrides (DBC message name -> 11-bit ID), to remap without editing the DBC.
+    frame_ids: dict[str, int] = field(default_factory=dict)
+    #: A rejection reason is logged at most once per this interval (counts are always kept).
+    reject_log_interval_s: float = 5.0
+
+    def check(self) -> None:
+        if not self.buses:
+            raise Invalid("buses", self.buses, "at least one bus")
+        seen: dict[tuple[str, str], str] = {}
+        for name, bus in self.buses.items():
+            key = (bus.interface, bus.channel)
+            if key in seen:
+                raise Invalid(
+                    f"buses.{name}.channel",
+                    bus.channel,
+                    f"a channel not already used by {seen[key]}",
+                )
+            seen[key] = name
+        for stream in ("master", "feedback", "nav", "command", "status"):
+            bus = getattr(self, stream).bus
+            if bus not in self.buses:
+                raise Invalid(f"{stream}.bus", bus, "one of the buses: " + ", ".join(self.buses))
+        for name, can_id in self.frame_ids.items():
+            if not 0 <= can_id <= 0x7FF:
+                raise Invalid(f"frame_ids.{name}", can_id, "an 11-bit CAN ID (0..0x7FF)")
+        check_positive("reject_log_interval_s", self.reject_log_interval_s)
+
+    def bus_of_role(self, role: str) -> str:
+        """Name of the bus a frame role travels on."""
+        stream = role.split("_", 1)[0]  # master_a -> master, nav_pos_xy -> nav, status
+        return str(getattr(self, stream).bus)
+
+
+@dataclass(frozen=True, slots=True)
+class JawLimit:
+    min: float
+    max: float
+
+    def check(self) -> None:
+        if not self.min < self.max:
+            raise Invalid("max", self.max, f"a value greater than min ({self.min})")
+
+    def clamp(self, jaw: float) -> float:
+        return min(max(jaw, self.min), self.max)
+
+
+@dataclass(frozen=True, slots=True)
+class MountPose:
+    """``vehicleMarm``: where the arm base sits on the vehicle (m, rad; rpy as records.py)."""
+
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ArmConfig:
+    urdf: Path
+    tool_frame: str
+    joints: tuple[JointLimit, ...]
+    jaw: JawLimit
+    home: tuple[float, ...]
+    mount: MountPose
+
+    def check(self) -> None:
+        if len(self.joints) != 6:
+            raise Invalid("joints", [j.name for j in self.joints], "exactly 6 joints")
+        names = [j.name for j in self.joints]
+        if len(set(names)) != len(names):
+            raise Invalid("joints", names, "unique joint names")
+        if len(self.home) != len(self.joints):
+            raise Invalid("home", self.home, f"{len(self.joints)} joint angles")
+        for i, (q, lim) in enumerate(zip(self.home, self.joints, strict=True)):
+            if not lim.min <= q <= lim.max:
+                raise Invalid(f"home[{i}]", q, f"within {lim.name} limits [{lim.min}, {lim.max}]")
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+
+@dataclass(frozen=True, slots=True)
+class TaskRates:
+    """Rates of the independent periodic tasks, Hz."""
+
+    command_hz: float = 100.0
+    compensation_hz: float = 50.0
+    predictor_hz: float = 50.0
+    status_hz: float = 10.0
+
+    def check(self) -> None:
+        check_positive("command_hz", self.command_hz, "a rate > 0 Hz")
+        if self.command_hz > 500.0:
+            raise Invalid("command_hz", self.command_hz, "a rate <= 500 Hz")
+        check_positive("compensation_hz", self.compensation_hz, "a rate > 0 Hz")
+        check_positive("predictor_hz", self.predictor_hz, "a rate > 0 Hz")
+        check_positive("status_hz", self.status_hz, "a rate > 0 Hz")
+
+
+@dataclass(frozen=True, slots=True)
+class ControlConfig:
+    """The local control socket for orionctl."""
+
+    socket: Path = Path("/run/orion-daemon/control.sock")
+    socket_mode: int = 0o660
+    max_clients: int = 8
+    max_request_bytes: int = 4096
+
+
+@dataclass(frozen=True, slots=True)
+class LoggingConfig:
+    level: Literal["debug", "info", "warning", "error"] = "info"
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    version: int
+    arm: ArmConfig
+    can: CanConfig
+    tasks: TaskRates = field(default_factory=TaskRates)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    #: The file this configuration came from (set by the loader).
+    source: Path = Path("<memory>")
+
+    def check(self) -> None:
+        if self.version != CONFIG_VERSION:
+            raise Invalid("version", self.version, f"config version {CONFIG_VERSION}")
+
+
+def _resolve(base: Path, p: Path) -> Path:
+    return p if p.is_absolute() else (base / p)
+
+
+def load_config(path: Path, *, check_urdf: bool = True) -> Config:
+    """Load, validate and cross-check a hardware configuration file."""
+    path = Path(path)
+    data = read_yaml(path)
+    if isinstance(data, dict) and "source" in data:
+        raise ConfigError(f"{path}: source: got {data['source']!r}, expected no such key")
+    cfg = load_dataclass(Config, data, str(path))
+    base = path.parent
+    arm = dataclasses.replace(cfg.arm, urdf=_resolve(base, cfg.arm.urdf))
+    can_cfg = dataclasses.replace(cfg.can, dbc=_resolve(base, cfg.can.dbc))
+    cfg = dataclasses.replace(cfg, arm=arm, can=can_cfg, source=path)
+    # Cross-checks against the other hardware files; each raises ConfigError itself.
+    from orion_daemon.codec import Codec
+
+    Codec.from_config(cfg)
+    if check_urdf:
+        check_urdf_joints(cfg)
+    return cfg
+
+
+def check_urdf_joints(cfg: Config) -> None:
+    """The URDF must define the configured joints, in order, and the tool frame."""
+    from orion_daemon.kinematics import load_arm_model
+
+    load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)

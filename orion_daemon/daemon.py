@@ -1,0 +1,378 @@
+"""The daemon core: buses, input ages, modes, bypass, heartbeat, clean shutdown.
+
+All control work happens on the asyncio loop thread: record callbacks from the
+CAN edge and periodic tasks on the injected clock. State is shared by
+latest-value handoff (plain attributes written by one task, read by another);
+there are no queues that can grow and no locks held across awaits.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import structlog
+
+from orion_daemon.canbus import CanEdge
+from orion_daemon.clock import Clock
+from orion_daemon.codec import Codec, CounterCheck
+from orion_daemon.config import BusConfig, Config
+from orion_daemon.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
+from orion_daemon.records import (
+    ArmFeedbackAux,
+    ArmFeedbackHalf,
+    MasterArmHalf,
+    MasterAux,
+    NavSample,
+    Record,
+)
+from orion_daemon.timing import TaskTiming, run_periodic
+
+INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
+    "master": ("master_a", "master_b", "master_aux"),
+    "feedback": ("feedback_a", "feedback_b", "feedback_aux"),
+    "nav": ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity"),
+}
+AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
+
+
+class _Shutdown(Exception):
+    """Raised inside the task group to end it when a stop is requested."""
+
+
+@dataclass(frozen=True, slots=True)
+class ModeResult:
+    ok: bool
+    mode: Mode
+    message: str
+
+
+class Daemon:
+    """One orion-daemon instance. ``run()`` until ``stop`` is set."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        clock: Clock,
+        *,
+        buses: Mapping[str, BusConfig] | None = None,
+        log: Any = None,
+    ) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.log = log or structlog.get_logger("orion.daemon")
+        self.codec = Codec.from_config(cfg)
+        self.limits = cfg.arm.joints
+        streams = {"master": cfg.can.master, "feedback": cfg.can.feedback, "nav": cfg.can.nav}
+        self.timeouts = {name: s.timeout_s for name, s in streams.items()}
+        resync = {
+            self.codec.frame_id(role): self.timeouts[stream]
+            for stream, roles in INPUT_ROLES.items()
+            for role in roles
+        }
+        listen: dict[str, list[str]] = {}
+        for stream, roles in INPUT_ROLES.items():
+            listen.setdefault(streams[stream].bus, []).extend(roles)
+        self.edge = CanEdge(
+            buses if buses is not None else cfg.can.buses,
+            self.codec,
+            clock.now,
+            self.on_record,
+            listen,
+            counters=CounterCheck(resync),
+            reject_log_interval_s=cfg.can.reject_log_interval_s,
+            log=self.log.bind(component="can"),
+        )
+        self.mode = INITIAL_MODE
+        # Latest inputs (None until first received).
+        self.last_input_t: dict[str, float | None] = {"master": None, "feedback": None, "nav": None}
+        self.master_q: list[float | None] = [None] * 6
+        self.master_jaw: float | None = None
+        self.master_comp_request = False
+        self.feedback_q: list[float | None] = [None] * 6
+        self.feedback_jaw: float | None = None
+        self.arm_fault = 0
+        # What was last commanded (None until a position source exists).
+        self.command_q: list[float] | None = None
+        self.command_jaw: float | None = None
+        self._tx_counter: dict[str, int] = {"command_a": 0, "command_b": 0, "command_aux": 0}
+        self._status_counter = 0
+        # Counters and per-beat condition bits.
+        self.clamp_count = [0] * 6
+        self.commands_sent = 0
+        self._beat_bits = Status(0)
+        self._rejects_at_last_beat = 0
+        self.fault_reason: str | None = None
+        self.timing = {
+            "command": TaskTiming("command", 1.0 / cfg.tasks.command_hz),
+            "status": TaskTiming("status", 1.0 / cfg.tasks.status_hz),
+        }
+        self.nav_samples = 0
+        self.started = False
+
+    # ------------------------------------------------------------ inputs
+    def age(self, stream: str, now: float | None = None) -> float | None:
+        t = self.last_input_t[stream]
+        if t is None:
+            return None
+        return (self.clock.now() if now is None else now) - t
+
+    def stale(self, stream: str, now: float | None = None) -> bool:
+        a = self.age(stream, now)
+        return a is None or a > self.timeouts[stream]
+
+    def on_record(self, rec: Record) -> None:
+        """Sink for the CAN edge: called on the loop thread for every accepted frame."""
+        if isinstance(rec, MasterArmHalf):
+            self.last_input_t["master"] = rec.t
+            self.master_q[rec.first_joint : rec.first_joint + 3] = rec.q
+            if self.mode == Mode.BYPASS:
+                self._bypass_joints(rec.first_joint, rec.q)
+        elif isinstance(rec, MasterAux):
+            self.last_input_t["master"] = rec.t
+            self.master_jaw = rec.jaw
+            self.master_comp_request = rec.comp_request
+            if self.mode == Mode.BYPASS:
+                self._bypass_jaw(rec.jaw)
+        elif isinstance(rec, ArmFeedbackHalf):
+            self.last_input_t["feedback"] = rec.t
+            self.feedback_q[rec.first_joint : rec.first_joint + 3] = rec.q
+        elif isinstance(rec, ArmFeedbackAux):
+            self.last_input_t["feedback"] = rec.t
+            self.feedback_jaw = rec.jaw
+            self.arm_fault = rec.arm_fault
+        elif isinstance(rec, NavSample):
+            self.last_input_t["nav"] = rec.t
+            self.nav_samples += 1
+            self.on_nav(rec)
+
+    def on_nav(self, sample: NavSample) -> None:
+        """Navigation hook; the compensated mode consumes these."""
+
+    # ------------------------------------------------------------ bypass
+    def _clamp(self, i: int, q: float) -> float:
+        lim = self.limits[i]
+        c = lim.clamp(q)
+        if c != q:
+            self.clamp_count[i] += 1
+            self._beat_bits |= Status.LIMIT_CLAMPED
+        return c
+
+    def _ensure_command(self) -> list[float] | None:
+        if self.command_q is None:
+            src = self.master_q if None not in self.master_q else self.feedback_q
+            if None in src:
+                return None
+            self.command_q = [self._clamp(i, float(q)) for i, q in enumerate(src)]  # type: ignore[arg-type]
+        return self.command_q
+
+    def _bypass_joints(self, first: int, q: tuple[float, ...]) -> None:
+        clamped = [self._clamp(first + i, v) for i, v in enumerate(q)]
+        cmd = self._ensure_command()
+        if cmd is None:
+            # Only part of the vector is known: send this half, keep the rest unknown.
+            role = "command_a" if first == 0 else "command_b"
+            self._send(role, clamped)
+            return
+        cmd[first : first + 3] = clamped
+        self._send("command_a" if first == 0 else "command_b", clamped)
+
+    def _bypass_jaw(self, jaw: float) -> None:
+        self.command_jaw = self.cfg.arm.jaw.clamp(jaw)
+        self._send("command_aux", [self.command_jaw])
+
+    # ------------------------------------------------------------ output
+    def _send(self, role: str, values: list[float]) -> None:
+        counter = self._tx_counter[role]
+        self._tx_counter[role] = (counter + 1) % 16
+        frame_id, payload = self.codec.encode(role, [*values, float(self.mode)], counter)
+        self.edge.send(self.cfg.can.command.bus, frame_id, payload)
+        self.commands_sent += 1
+
+    def send_full_command(self, q: list[float], jaw: float | None) -> None:
+        """Send a whole joint vector (both halves, then the jaw) in one tick."""
+        self._send("command_a", q[0:3])
+        self._send("command_b", q[3:6])
+        if jaw is not None:
+            self._send("command_aux", [jaw])
+
+    def command_tick(self, now: float) -> None:
+        """Command-output task: hold the last position when bypass has no fresh master."""
+        if self.mode == Mode.BYPASS and not self.stale("master", now):
+            return  # bypass commands go out as master frames arrive
+        cmd = self._ensure_command()
+        if cmd is None:
+            return
+        self.send_full_command(cmd, self.command_jaw)
+
+    # ------------------------------------------------------------ status
+    def status_bits(self, now: float) -> Status:
+        bits = Status(0)
+        if self.stale("master", now):
+            bits |= Status.MASTER_STALE
+        if self.stale("feedback", now):
+            bits |= Status.FEEDBACK_STALE
+        if self.stale("nav", now):
+            bits |= Status.NAV_STALE
+        if self.edge.stats.rejected_total != self._rejects_at_last_beat:
+            bits |= Status.INPUT_REJECTED
+        if self.edge.stats.tx_errors:
+            bits |= Status.TX_ERROR
+        if self.arm_fault:
+            bits |= Status.ARM_FAULT
+        if self.mode == Mode.FAULT:
+            bits |= Status.FAULT_LATCHED
+        if self.command_q is None:
+            bits |= Status.NO_POSITION
+        return bits | self._beat_bits
+
+    def status_tick(self, now: float) -> None:
+        self.edge.supervise()
+        bits = self.status_bits(now)
+        rejects = self.edge.stats.rejected_total
+        ages = [self._age_field(s, now) for s in ("master", "feedback", "nav")]
+        frame_id, payload = self.codec.encode(
+            "status",
+            [
+                float(self.mode),
+                float(int(bits) & 0xFFFF),
+                *ages,
+                float(min(255, rejects - self._rejects_at_last_beat)),
+            ],
+            self._status_counter,
+        )
+        self._status_counter = (self._status_counter + 1) % 16
+        self.edge.send(self.cfg.can.status.bus, frame_id, payload)
+        self._rejects_at_last_beat = rejects
+        self._beat_bits = Status(0)
+
+    def _age_field(self, stream: str, now: float) -> float:
+        a = self.age(stream, now)
+        return AGE_SATURATION_S if a is None else min(max(a, 0.0), AGE_SATURATION_S)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything an operator wants to see, as plain data (status socket, tests)."""
+        now = self.clock.now()
+        bits = self.status_bits(now)
+        return {
+            "mode": self.mode.name.lower(),
+            "faults": status_names(int(bits)),
+            "fault_reason": self.fault_reason,
+            "input_age_s": {
+                s: (None if (a := self.age(s, now)) is None else round(a, 4))
+                for s in self.last_input_t
+            },
+            "rejected": dict(sorted(self.edge.stats.rejected.items())),
+            "frames": {
+                "received": self.edge.stats.received,
+                "accepted": self.edge.stats.accepted,
+                "sent": self.edge.stats.sent,
+                "tx_errors": self.edge.stats.tx_errors,
+                "bus_errors": self.edge.stats.bus_errors,
+            },
+            "clamped": dict(zip(self.cfg.arm.joint_names, self.clamp_count, strict=True)),
+            "command_q": None if self.command_q is None else [round(q, 5) for q in self.command_q],
+            "tasks": {name: t.summary() for name, t in self.timing.items()},
+        }
+
+    # ------------------------------------------------------------ modes
+    def request_mode(self, target: Mode) -> ModeResult:
+        refusal = transition_refusal(self.mode, target)
+        if refusal is None:
+            refusal = self.guard(target)
+        if refusal is not None:
+            self.log.info("mode_refused", mode=self.mode.name, target=target.name, reason=refusal)
+            return ModeResult(False, self.mode, refusal)
+        previous = self.mode
+        self.mode = target
+        self.on_mode_change(previous, target)
+        self.log.info("mode_changed", previous=previous.name, mode=target.name)
+        return ModeResult(True, self.mode, f"{previous.name.lower()} -> {target.name.lower()}")
+
+    def guard(self, target: Mode) -> str | None:
+        """Conditions beyond the table; the compensated mode adds its own."""
+        if target == Mode.COMPENSATED:
+            return "compensated mode is not available in this build"
+        return None
+
+    def on_mode_change(self, previous: Mode, target: Mode) -> None:
+        """Hook for mode entry/exit actions."""
+
+    def latch_fault(self, reason: str) -> None:
+        previous = self.mode
+        self.mode = Mode.FAULT
+        self.fault_reason = reason
+        self.on_mode_change(previous, Mode.FAULT)
+        self.log.error("fault_latched", reason=reason, previous=previous.name)
+
+    def reset_fault(self) -> ModeResult:
+        if self.mode != Mode.FAULT:
+            return ModeResult(False, self.mode, "no fault is latched")
+        if self.arm_fault:
+            return ModeResult(
+                False, self.mode, f"the arm still reports fault bits {self.arm_fault:#x}"
+            )
+        self.mode = Mode.HOLD
+        self.fault_reason = None
+        self.on_mode_change(Mode.FAULT, Mode.HOLD)
+        self.log.info("fault_reset", mode=self.mode.name)
+        return ModeResult(True, self.mode, "fault reset; holding")
+
+    # ------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        """Open every bus (BusError on failure)."""
+        self.edge.open()
+
+    def tasks(self) -> dict[str, Any]:
+        """Periodic tasks: name -> tick function (the compensated mode adds its own)."""
+        return {"command": self.command_tick, "status": self.status_tick}
+
+    async def run(self, stop: asyncio.Event, *, receive: bool = True) -> None:
+        """Run every task until ``stop`` is set; any task error ends the daemon.
+
+        With ``receive=False`` the caller delivers frames (virtual time: pump).
+        """
+        if not self.edge.is_open:
+            self.open()
+        if receive:
+            self.edge.start(asyncio.get_running_loop())
+        self.started = True
+        self.log.info(
+            "daemon_started",
+            mode=self.mode.name,
+            buses={n: f"{b.interface}:{b.channel}" for n, b in self.edge.bus_configs.items()},
+        )
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for name, tick in self.tasks().items():
+                    tg.create_task(run_periodic(self.clock, self.timing[name], tick), name=name)
+                tg.create_task(self._wait_stop(stop), name="stop")
+        except* _Shutdown:
+            pass
+        finally:
+            self.shutdown()
+
+    async def _wait_stop(self, stop: asyncio.Event) -> None:
+        await stop.wait()
+        raise _Shutdown
+
+    def shutdown(self) -> None:
+        """Last command holds position, buses closed. Idempotent."""
+        if not self.edge.is_open:
+            return
+        cmd = self._ensure_command()
+        if cmd is not None:
+            self.send_full_command(cmd, self.command_jaw)
+        self.log.info("daemon_stopped", mode=self.mode.name, commands_sent=self.commands_sent)
+        self.edge.close()
+
+
+def virtual_buses(cfg: Config) -> dict[str, BusConfig]:
+    """Every configured bus mapped onto python-can's in-process virtual bus."""
+    return {
+        name: dataclasses.replace(b, interface="virtual", channel=f"orion-{name}")
+        for name, b in cfg.can.buses.items()
+    }

@@ -1,0 +1,120 @@
+"""``orion-daemon``: the service's entry point."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from pathlib import Path
+
+import structlog
+
+from orion_daemon import __version__
+from orion_daemon.clock import MonotonicClock
+from orion_daemon.config import Config, load_config
+from orion_daemon.errors import BusError, ConfigError
+from orion_daemon.logs import configure_logging
+
+DEFAULT_CONFIG = Path("/etc/orion-daemon/orion7p.yaml")
+
+EXIT_OK = 0
+EXIT_CONFIG = 2
+EXIT_BUS = 3
+EXIT_FAILURE = 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="orion-daemon",
+        description="Vehicle-motion compensation daemon for the Orion 7P manipulator.",
+    )
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                   help=f"hardware configuration YAML (default: {DEFAULT_CONFIG})")
+    p.add_argument("--check", action="store_true",
+                   help="validate the config, DBC and URDF, print a summary and exit")
+    p.add_argument("--virtual", action="store_true",
+                   help="map every bus onto python-can's in-process virtual bus")
+    p.add_argument("--demo", action="store_true",
+                   help="run against the built-in simulator on the virtual bus and print results")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
+    p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
+    p.add_argument("--version", action="version", version=f"orion-daemon {__version__}")
+    return p
+
+
+def summary(cfg: Config) -> str:
+    """Human-readable summary printed by ``--check``."""
+    from orion_daemon.codec import Codec
+
+    codec = Codec.from_config(cfg)
+    lines = [f"config OK: {cfg.source}", f"  DBC  {cfg.can.dbc}", f"  URDF {cfg.arm.urdf}"]
+    lines.append("  buses:")
+    for name, b in cfg.can.buses.items():
+        lines.append(f"    {name:<8} {b.interface}:{b.channel} @ {b.bitrate} bit/s")
+    lines.append(f"  frames ({len(codec.specs)}):")
+    for role, spec in codec.specs.items():
+        bus = cfg.can.bus_of_role(role)
+        lines.append(f"    {spec.frame_id:#05x} {spec.name:<14} {role:<13} bus {bus}")
+    lines.append("  joints (rad, rad/s, rad/s², rad/s³):")
+    for j in cfg.arm.joints:
+        lines.append(
+            f"    {j.name:<9} [{j.min:+.4f}, {j.max:+.4f}]  v {j.velocity:.3f}  "
+            f"a {j.acceleration:.3f}  j {j.jerk:.3f}"
+        )
+    t = cfg.tasks
+    lines.append(
+        f"  tasks: command {t.command_hz:g} Hz, compensation {t.compensation_hz:g} Hz, "
+        f"predictor {t.predictor_hz:g} Hz, status {t.status_hz:g} Hz"
+    )
+    return "\n".join(lines)
+
+
+async def _serve(cfg: Config, args: argparse.Namespace) -> int:
+    from orion_daemon.daemon import Daemon, virtual_buses
+
+    log = structlog.get_logger("orion.daemon")
+    buses = virtual_buses(cfg) if args.virtual else None
+    daemon = Daemon(cfg, MonotonicClock(), buses=buses, log=log)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, _on_signal, stop, sig, log)
+    if args.duration is not None:
+        loop.call_later(args.duration, stop.set)
+    daemon.open()
+    await daemon.run(stop)
+    return EXIT_OK
+
+
+def _on_signal(stop: asyncio.Event, sig: signal.Signals, log: structlog.BoundLogger) -> None:
+    log.info("signal_received", signal=sig.name)
+    stop.set()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.demo:
+        from orion_daemon.demo import run_demo
+
+        return run_demo(args.config if args.config != DEFAULT_CONFIG else None, args.duration)
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        print(f"orion-daemon: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.check:
+        print(summary(cfg))
+        return EXIT_OK
+    configure_logging(args.log_level or cfg.logging.level)
+    try:
+        return asyncio.run(_serve(cfg, args))
+    except BusError as exc:
+        structlog.get_logger("orion.daemon").error("bus_open_failed", error=str(exc))
+        print(f"orion-daemon: error: {exc}", file=sys.stderr)
+        return EXIT_BUS
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Periodic tasks on an injected clock, with period/lateness/compute histograms."""
+
+from __future__ import annotations
+
+import bisect
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from orion_daemon.clock import Clock
+
+# Log-spaced bucket edges from 1 µs to ~10 s: fine enough for p50/p99 read-outs.
+_EDGES_S: tuple[float, ...] = tuple(1e-6 * 10 ** (i / 10) for i in range(71))
+
+
+@dataclass
+class Histogram:
+    """Fixed log-spaced buckets; constant memory however long the daemon runs."""
+
+    counts: list[int] = field(default_factory=lambda: [0] * (len(_EDGES_S) + 1))
+    n: int = 0
+    total: float = 0.0
+    max: float = 0.0
+
+    def add(self, x: float) -> None:
+        self.counts[bisect.bisect_left(_EDGES_S, x)] += 1
+        self.n += 1
+        self.total += x
+        self.max = max(self.max, x)
+
+    def quantile(self, q: float) -> float:
+        """Upper edge of the bucket holding quantile ``q`` (0 with no samples)."""
+        if self.n == 0:
+            return 0.0
+        rank = max(1, math.ceil(q * self.n))
+        acc = 0
+        for i, c in enumerate(self.counts):
+            acc += c
+            if acc >= rank:
+                return _EDGES_S[i] if i < len(_EDGES_S) else self.max
+        return self.max
+
+    def summary_us(self) -> dict[str, float]:
+        return {
+            "n": self.n,
+            "mean_us": round(1e6 * self.total / self.n, 1) if self.n else 0.0,
+            "p50_us": round(1e6 * self.quantile(0.5), 1),
+            "p99_us": round(1e6 * self.quantile(0.99), 1),
+            "max_us": round(1e6 * self.max, 1),
+        }
+
+
+@dataclass
+class TaskTiming:
+    """What one periodic task records each tick."""
+
+    name: str
+    period_s: float
+    period: Histogram = field(default_factory=Histogram)
+    lateness: Histogram = field(default_factory=Histogram)
+    compute: Histogram = field(default_factory=Histogram)
+    overruns: int = 0
+    ticks: int = 0
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "period_s": self.period_s,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "period": self.period.summary_us(),
+            "lateness": self.lateness.summary_us(),
+            "compute": self.compute.summary_us(),
+        }
+
+
+async def run_periodic(clock: Clock, timing: TaskTiming, tick: Callable[[float], None]) -> None:
+    """Call ``tick(now)`` every ``timing.period_s`` on absolute deadlines, forever.
+
+    A tick that ends after the next deadline counts as an overrun and the
+    schedule skips the missed deadlines instead of bursting to catch up.
+    """
+    period = timing.period_s
+    origin = clock.now()
+    k = 1  # deadlines are origin + k·period: no accumulated rounding, no drift
+    last_start: float | None = None
+    while True:
+        deadline = origin + k * period
+        await clock.sleep_until(deadline)
+        start = clock.now()
+        timing.lateness.add(max(0.0, start - deadline))
+        if last_start is not None:
+            timing.period.add(start - last_start)
+        last_start = start
+        t0 = time.perf_counter()
+        tick(start)
+        timing.compute.add(time.perf_counter() - t0)
+        timing.ticks += 1
+        k += 1
+        behind = clock.now() - (origin + k * period)
+        if behind > 0:
+            missed = math.floor(behind / period) + 1
+            timing.overruns += missed
+            k += missed
