@@ -85,14 +85,17 @@ def _crc8_table() -> tuple[int, ...]:
 _CRC8 = _crc8_table()
 
 
-def crc8(frame_id: int, payload: bytes | bytearray) -> int:
-    """SAE J1850 CRC-8 over the frame ID (2 bytes, little-endian) and ``payload``."""
+def crc8_j1850(data: bytes | bytearray) -> int:
+    """SAE J1850 CRC-8 (poly 0x1D, init 0xFF, final XOR 0xFF); check value 0x4B."""
     crc = 0xFF
-    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
-        crc = _CRC8[crc ^ b]
-    for b in payload:
+    for b in data:
         crc = _CRC8[crc ^ b]
     return crc ^ 0xFF
+
+
+def crc8(frame_id: int, payload: bytes | bytearray) -> int:
+    """The frame CRC: J1850 over the frame ID (2 bytes, little-endian) and ``payload``."""
+    return crc8_j1850(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(payload))
 
 
 # What each role needs from its DBC message: value signals in record order.
