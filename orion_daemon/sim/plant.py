@@ -37,8 +37,8 @@ Nothing here reads a clock, draws random numbers or touches a bus.
 
 The sub-step runs on plain Python floats: with six joints a numpy version
 spends more time in per-call overhead of small-array operations than in
-arithmetic (measured on the shared 2-core box: ~9 µs per 1 ms sub-step for
-six joints in pure Python, ~37 µs vectorised with numpy).
+arithmetic (measured on the shared 2-core box under load: ~9 µs per 1 ms
+sub-step for six joints in pure Python, ~35 µs vectorised with numpy).
 """
 
 from __future__ import annotations

@@ -231,43 +231,40 @@ class StationKeepingDrift:
         xi = np.zeros(6)
         vi = np.zeros(6)
         noise = rng.standard_normal((n - 1, substeps, 6)) * (s * math.sqrt(dt))
+        spring = -(w0**2) * dt
+        damper = 1.0 - 2.0 * zeta * w0 * dt
         for k in range(1, n):
-            for j in range(substeps):  # semi-implicit Euler: stable for ω0·dt ≪ 1
-                vi = vi + (-(w0**2) * xi - 2.0 * zeta * w0 * vi) * dt + noise[k - 1, j]
+            for w in noise[k - 1]:  # semi-implicit Euler: stable for ω0·dt ≪ 1
+                vi = vi * damper + xi * spring + w
                 xi = xi + vi * dt
             x[k] = xi
             v[k] = vi
-        self._x = x
-        self._v = v
-        self._bounded = np.isfinite(self._box)
-        self._box_safe = np.where(self._bounded, self._box, 1.0)
+        # Hermite segments as cubic polynomials in s ∈ [0, 1]: c0 + c1 s + c2 s² + c3 s³
+        p0, p1 = x[:-1], x[1:]
+        m0, m1 = v[:-1] * self._h, v[1:] * self._h
+        self._coef = np.stack(
+            [p0, m0, -3 * p0 - 2 * m0 + 3 * p1 - m1, 2 * p0 + m0 - 2 * p1 + m1], axis=1
+        )  # shape (segments, 4, 6)
+        # an unbounded axis gets a box so large that b·tanh(x/b) == x to rounding
+        self._box_safe = np.where(np.isfinite(self._box), self._box, 1e12)
+        self._cache_t = math.nan
+        self._cache: tuple[Vec, Vec] = (np.zeros(6), np.zeros(6))
 
     def _random_part(self, t: float) -> tuple[Vec, Vec]:
+        if t == self._cache_t:  # pose(t) and velocity(t) are usually asked together
+            return self._cache
         if not 0.0 <= t <= self._t_end:
             raise ValueError(f"t = {t} outside the generated drift [0, {self._t_end}] s")
-        h = self._h
-        k = min(int(t / h), len(self._x) - 2)
-        s = t / h - k
-        p0, p1 = self._x[k], self._x[k + 1]
-        m0, m1 = self._v[k] * h, self._v[k + 1] * h
-        s2, s3 = s * s, s * s * s
-        x = (
-            (2 * s3 - 3 * s2 + 1) * p0
-            + (s3 - 2 * s2 + s) * m0
-            + (-2 * s3 + 3 * s2) * p1
-            + (s3 - s2) * m1
-        )
-        dx = (
-            (6 * s2 - 6 * s) * p0
-            + (3 * s2 - 4 * s + 1) * m0
-            + (-6 * s2 + 6 * s) * p1
-            + (3 * s2 - 2 * s) * m1
-        ) / h
+        k = min(int(t / self._h), len(self._coef) - 1)
+        s = t / self._h - k
+        r = 1.0 / self._h
+        basis = np.array([[1.0, s, s * s, s * s * s], [0.0, r, 2.0 * s * r, 3.0 * s * s * r]])
+        x, dx = basis @ self._coef[k]
         b = self._box_safe
         th = np.tanh(x / b)
-        xb = np.where(self._bounded, b * th, x)
-        vb = np.where(self._bounded, dx * (1.0 - th * th), dx)
-        return xb, vb
+        self._cache = (b * th, dx * (1.0 - th * th))
+        self._cache_t = t
+        return self._cache
 
     def pose(self, t: float) -> Vec:
         out: Vec = self._sines.pose(t) + self._random_part(t)[0]
