@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +21,7 @@ from orion_daemon.clock import Clock
 from orion_daemon.codec import Codec, CounterCheck
 from orion_daemon.config import BusConfig, Config
 from orion_daemon.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
+from orion_daemon.params import ParamRegistry
 from orion_daemon.records import (
     ArmFeedbackAux,
     ArmFeedbackHalf,
@@ -112,6 +113,7 @@ class Daemon:
         }
         self.nav_samples = 0
         self.started = False
+        self._params = ParamRegistry()
 
     # ------------------------------------------------------------ inputs
     def age(self, stream: str, now: float | None = None) -> float | None:
@@ -301,6 +303,14 @@ class Daemon:
     def on_mode_change(self, previous: Mode, target: Mode) -> None:
         """Hook for mode entry/exit actions."""
 
+    def relatch(self) -> ModeResult:
+        """Re-latch the compensation reference (compensated mode only)."""
+        return ModeResult(False, self.mode, "not in compensated mode")
+
+    def params(self) -> ParamRegistry:
+        """The tunable parameters (see orion_daemon.params)."""
+        return self._params
+
     def latch_fault(self, reason: str) -> None:
         previous = self.mode
         self.mode = Mode.FAULT
@@ -330,10 +340,18 @@ class Daemon:
         """Periodic tasks: name -> tick function (the compensated mode adds its own)."""
         return {"command": self.command_tick, "status": self.status_tick}
 
-    async def run(self, stop: asyncio.Event, *, receive: bool = True) -> None:
+    async def run(
+        self,
+        stop: asyncio.Event,
+        *,
+        receive: bool = True,
+        services: Sequence[Callable[[], Coroutine[Any, Any, None]]] = (),
+    ) -> None:
         """Run every task until ``stop`` is set; any task error ends the daemon.
 
         With ``receive=False`` the caller delivers frames (virtual time: pump).
+        ``services`` (e.g. the control socket) run in the same task group: they
+        end with the daemon, and a crash of one ends the daemon.
         """
         if not self.edge.is_open:
             self.open()
@@ -349,6 +367,8 @@ class Daemon:
             async with asyncio.TaskGroup() as tg:
                 for name, tick in self.tasks().items():
                     tg.create_task(run_periodic(self.clock, self.timing[name], tick), name=name)
+                for service in services:
+                    tg.create_task(service())
                 tg.create_task(self._wait_stop(stop), name="stop")
         except* _Shutdown:
             pass
