@@ -1,0 +1,655 @@
+"""Forward and inverse kinematics of the arm (pinocchio); no bus, no clock, no asyncio.
+
+Frames follow pinocchio's ``aMb`` naming: ``armMtool`` is the tool frame's
+placement in the arm base frame (``arm_base`` of the URDF).
+
+The inverse kinematics is a damped least-squares iteration with two strict
+priority levels: tool *position* first, tool *orientation* only inside the
+null space of the position task. Joint limits are enforced inside every
+iteration by an active set: a joint whose step would cross a limit is put on
+that limit and the step of the remaining joints is solved again, so the free
+joints compensate for the pinned one instead of carrying on as if it had
+moved. When the target cannot be reached, the iteration settles on the
+lexicographic optimum (closest reachable position, then the best orientation
+at that position) and reports ``saturated=True``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from orion_daemon.errors import ConfigError
+from orion_daemon.schema import Invalid, check_positive
+
+FloatArray = npt.NDArray[np.float64]
+
+# np.linalg.solve spends ~4 µs per call in argument checking; the gufunc under it
+# takes ~1.4 µs for a 3×3 system. The IK solves three small systems per
+# iteration, so the difference is a noticeable share of the control cycle. The
+# gufunc is a numpy internal, hence the fallback. Both return NaN-free results
+# for the positive-definite systems built here; NaN inputs are caught by the
+# caller's finiteness check.
+_solve_vec: Callable[[FloatArray, FloatArray], FloatArray]
+_solve_mat: Callable[[FloatArray, FloatArray], FloatArray]
+try:
+    from numpy.linalg import _umath_linalg as _ul
+
+    _solve_vec = _ul.solve1
+    _solve_mat = _ul.solve
+except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy build
+    _solve_vec = np.linalg.solve  # type: ignore[assignment]
+    _solve_mat = np.linalg.solve  # type: ignore[assignment]
+
+#: Regularisation of the position null-space projector. The step itself is damped
+#: by ``IkParams.damping``; the projector must stay (almost) exact, or orientation
+#: leaks into the position task at an unreachable target.
+_PROJECTOR_EPS2 = 1e-10
+
+
+@dataclass(frozen=True, slots=True)
+class IkParams:
+    """Tuning of the inverse kinematics; every field may be set in the config."""
+
+    max_iterations: int = 30
+    #: DLS damping λ of both task levels (m for position, rad for orientation).
+    damping: float = 1e-3
+    position_tolerance_m: float = 1e-4
+    orientation_tolerance_rad: float = 1e-3
+    #: Metres per radian when position and orientation error are reported as one
+    #: number (``IkResult.error``); position always has priority in the solve.
+    orientation_weight: float = 0.1
+    #: Extra damping per squared residual (Levenberg-Marquardt style): keeps the
+    #: steps towards an unreachable target from overshooting.
+    residual_damping: float = 0.3
+    #: Largest joint step of one iteration (the whole step is scaled, never one joint).
+    max_step_rad: float = 0.3
+    #: A step this small with the target not met means a stationary point: saturated.
+    stall_step_rad: float = 1e-7
+    #: When the iteration from the seed cannot meet the target, try the closed-form
+    #: solutions of the spherical wrist (all elbow/wrist branches inside the
+    #: limits, nearest the seed first) as seeds. Helps cold starts; it can pick a
+    #: different branch than the seed's, far away in joint space.
+    branch_search: bool = True
+    #: Iterations from the seed before the branch search is tried.
+    branch_search_after: int = 4
+
+    def check(self) -> None:
+        if self.max_iterations < 1:
+            raise Invalid("max_iterations", self.max_iterations, "an iteration count >= 1")
+        check_positive("damping", self.damping, "a damping factor > 0")
+        check_positive("position_tolerance_m", self.position_tolerance_m, "a tolerance > 0 m")
+        check_positive(
+            "orientation_tolerance_rad", self.orientation_tolerance_rad, "a tolerance > 0 rad"
+        )
+        check_positive("orientation_weight", self.orientation_weight, "a weight > 0 m/rad")
+        if self.branch_search_after < 1:
+            raise Invalid(
+                "branch_search_after", self.branch_search_after, "an iteration count >= 1"
+            )
+        if not self.residual_damping >= 0.0:
+            raise Invalid("residual_damping", self.residual_damping, "a value >= 0")
+        check_positive("max_step_rad", self.max_step_rad, "a step limit > 0 rad")
+        if not 0.0 < self.stall_step_rad < self.max_step_rad:
+            raise Invalid(
+                "stall_step_rad",
+                self.stall_step_rad,
+                f"a value > 0 and below max_step_rad ({self.max_step_rad})",
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class IkResult:
+    """Outcome of one IK solve; the solver never raises for numeric reasons."""
+
+    q: FloatArray
+    converged: bool
+    iterations: int
+    #: ``hypot(position_error_m, orientation_weight * orientation_error_rad)``, m.
+    error: float
+    position_error_m: float
+    orientation_error_rad: float
+    #: The target is out of reach or past the joint limits; ``q`` is the closest
+    #: reachable pose (position first, then orientation).
+    saturated: bool
+
+
+def se3_error(a: pin.SE3, b: pin.SE3) -> tuple[float, float]:
+    """Distance between two placements: (translation m, rotation angle rad)."""
+    dp = np.asarray(a.translation) - np.asarray(b.translation)
+    rot = np.asarray(a.rotation).T @ np.asarray(b.rotation)
+    # Angle from the trace, clipped against rounding just past ±1.
+    c = min(1.0, max(-1.0, 0.5 * (float(np.trace(rot)) - 1.0)))
+    return math.sqrt(float(dp @ dp)), math.acos(c)
+
+
+def load_arm_model(urdf_path: Path, joint_names: Sequence[str], tool_frame: str) -> pin.Model:
+    """Build the arm model from a URDF and check it against the configured names.
+
+    The URDF's actuated joints must be exactly ``joint_names`` in that order,
+    each with one configuration coordinate; ``tool_frame`` must be a frame of
+    the model. Any problem is one :class:`ConfigError` naming the file.
+    """
+    source = str(urdf_path)
+    if not urdf_path.is_file():
+        raise ConfigError(f"{source}: cannot read URDF: no such file")
+    try:
+        model = pin.buildModelFromUrdf(source)
+    except (RuntimeError, ValueError, OSError) as exc:
+        detail = " ".join(str(exc).split()) or type(exc).__name__
+        raise ConfigError(f"{source}: not a valid URDF: {detail}") from None
+    urdf_joints = [str(model.names[i]) for i in range(1, model.njoints)]
+    wanted = [str(n) for n in joint_names]
+    if urdf_joints != wanted:
+        raise ConfigError(
+            f"{source}: joints do not match the config: joints in URDF: {urdf_joints}, "
+            f"config names: {wanted}"
+        )
+    if model.nq != len(wanted) or model.nv != len(wanted):
+        multi = [str(model.names[i]) for i in range(1, model.njoints) if model.joints[i].nq != 1]
+        raise ConfigError(
+            f"{source}: every joint needs one coordinate (revolute/prismatic); "
+            f"joints with more: {multi}"
+        )
+    if not model.existFrame(tool_frame):
+        frames = [str(f.name) for f in model.frames]
+        raise ConfigError(f"{source}: no tool frame {tool_frame!r}; frames in URDF: {frames}")
+    return model
+
+
+@dataclass(frozen=True, slots=True)
+class _WristGeometry:
+    """Numbers of the closed-form solution, read from the model once.
+
+    Structure (checked in :func:`_wrist_geometry`): azimuth about z; shoulder and
+    elbow axes parallel and perpendicular to it; roll, pitch and wrist axes meet
+    at one point, the wrist centre; the tool point lies on the wrist axis. The
+    wrist is then a z-b-z Euler set about (roll, pitch, wrist) with b ⟂ z.
+    """
+
+    base_M_azimuth: pin.SE3
+    shoulder_origin: tuple[float, float, float]  # in the azimuth joint frame
+    plane_x: tuple[float, float, float]  # shoulder frame x, y at q = 0: the arm plane
+    plane_y: tuple[float, float, float]
+    plane_normal: tuple[float, float]  # shoulder axis (x, y; its z is 0)
+    plane_offset: float  # wrist-centre offset along the shoulder axis
+    upper_arm: tuple[float, float]  # shoulder → elbow, in the arm plane
+    forearm: tuple[float, float]  # elbow → wrist centre, in the arm plane
+    pitch_axis_angle: float  # τ with pitch axis = Rz(τ)·y in the roll frame
+    tool_M_euler: FloatArray  # rotation from the Euler set's end frame to the tool frame
+    tool_axis: FloatArray  # wrist axis in tool-frame coordinates
+    tool_distance: float  # wrist centre → tool point along the wrist axis
+
+
+def _wrist_geometry(model: pin.Model, frame_id: int) -> _WristGeometry | None:
+    """Read the closed-form geometry, or None when the model lacks the structure."""
+    tol = 1e-6
+    if model.njoints != 7 or int(model.frames[frame_id].parentJoint) != 6:
+        return None
+    kinds = [model.joints[i].shortname() for i in range(1, 7)]
+    if kinds != ["JointModelRZ"] * 5 + ["JointModelRX"]:
+        return None
+    M = [pin.SE3(model.jointPlacements[i]) for i in range(7)]
+    ez = np.array([0.0, 0.0, 1.0])
+    ex = np.array([1.0, 0.0, 0.0])
+    R2 = np.array(M[2].rotation)
+    n = R2[:, 2]
+    R3 = np.array(M[3].rotation)
+    t5 = np.array(M[5].translation)
+    R5 = np.array(M[5].rotation)
+    R6 = np.array(M[6].rotation)
+    t6 = np.array(M[6].translation)
+    tool = pin.SE3(model.frames[frame_id].placement)
+    t_tool = np.array(tool.translation)
+    structure = (
+        abs(n[2]) < tol  # shoulder axis ⟂ azimuth axis
+        and abs(R3[2, 2] - 1.0) < tol  # elbow axis ∥ shoulder axis
+        and float(np.hypot(t5[0], t5[1])) < tol  # pitch centre on the roll axis
+        and float(np.linalg.norm(R5 @ ex - ez)) < tol  # at pitch 0 wrist axis = roll axis
+        and abs(float(R5[:, 2] @ ez)) < tol  # pitch axis ⟂ roll axis
+        and float(np.linalg.norm(R6 @ ex - ex)) < tol  # wrist axis = pitch frame x
+        and float(np.hypot(t6[1], t6[2])) < tol  # wrist centre on the wrist axis
+        and float(np.hypot(t_tool[1], t_tool[2])) < tol  # tool point on the wrist axis
+    )
+    if not structure:
+        return None
+    t2 = np.array(M[2].translation)
+    t3 = np.array(M[3].translation)
+    c_elbow = np.array(M[4].translation) + np.array(M[4].rotation) @ t5
+    forearm = R3 @ c_elbow  # elbow → wrist centre in shoulder axes at elbow = 0
+    b = R5[:, 2]
+    # Roll frame → wrist frame = Rz(roll)·Rot(b, pitch)·Rz(wrist)·(R5·R6); with
+    # b = Rz(τ)·y this is Rz(roll + τ)·Ry(pitch)·Rz(wrist − τ)·(R5·R6), a ZYZ set.
+    euler_M_wrist = R5 @ R6
+    tool_rot = np.array(tool.rotation)
+    return _WristGeometry(
+        base_M_azimuth=M[1],
+        shoulder_origin=(float(t2[0]), float(t2[1]), float(t2[2])),
+        plane_x=(float(R2[0, 0]), float(R2[1, 0]), float(R2[2, 0])),
+        plane_y=(float(R2[0, 1]), float(R2[1, 1]), float(R2[2, 1])),
+        plane_normal=(float(n[0]), float(n[1])),
+        plane_offset=float(t2 @ n + t3[2] + forearm[2]),
+        upper_arm=(float(t3[0]), float(t3[1])),
+        forearm=(float(forearm[0]), float(forearm[1])),
+        pitch_axis_angle=math.atan2(-float(b[0]), float(b[1])),
+        tool_M_euler=(euler_M_wrist @ tool_rot).T,
+        tool_axis=tool_rot.T @ ex,
+        tool_distance=float(t6[0] + t_tool[0]),
+    )
+
+
+def _wrap_near(angle: float, ref: float) -> float:
+    """``angle`` shifted by a multiple of 2π to lie within π of ``ref``."""
+    return angle + 2.0 * math.pi * round((ref - angle) / (2.0 * math.pi))
+
+
+class ArmKinematics:
+    """FK, Jacobian and IK of one arm model; owns its pinocchio ``Data``.
+
+    ``lower``/``upper`` are the joint limits the IK must respect (the config's,
+    which may be narrower than the URDF's).
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        tool_frame: str,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        params: IkParams,
+    ) -> None:
+        if not model.existFrame(tool_frame):
+            raise ValueError(f"model has no frame {tool_frame!r}")
+        nq = int(model.nq)
+        if int(model.nv) != nq:
+            raise ValueError("the arm model must have nq == nv")
+        lo = np.array(lower, dtype=np.float64)
+        hi = np.array(upper, dtype=np.float64)
+        if lo.shape != (nq,) or hi.shape != (nq,):
+            raise ValueError(f"need {nq} lower and upper limits, got {lo.shape} and {hi.shape}")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ValueError(f"joint limits must be finite with lower < upper: {lo}, {hi}")
+        params.check()
+        self._model = model
+        self._data = model.createData()
+        self._frame_id = int(model.getFrameId(tool_frame))
+        self._lo = lo
+        self._hi = hi
+        self._mid = 0.5 * (lo + hi)
+        self._params = params
+        self._nq = nq
+        self._eye = np.eye(nq)
+        self._damp_full = params.damping**2 * np.eye(nq)
+        self._geometry = _wrist_geometry(model, self._frame_id)
+
+    @property
+    def nq(self) -> int:
+        return self._nq
+
+    @property
+    def params(self) -> IkParams:
+        return self._params
+
+    @property
+    def lower(self) -> FloatArray:
+        return self._lo.copy()
+
+    @property
+    def upper(self) -> FloatArray:
+        return self._hi.copy()
+
+    @property
+    def has_closed_form(self) -> bool:
+        """True when the model has the spherical-wrist structure the closed form needs."""
+        return self._geometry is not None
+
+    def fk(self, q: npt.ArrayLike) -> pin.SE3:
+        """``armMtool``: the tool frame in the arm base frame at joint angles ``q``."""
+        qv = np.asarray(q, dtype=np.float64)
+        pin.forwardKinematics(self._model, self._data, qv)
+        return pin.SE3(pin.updateFramePlacement(self._model, self._data, self._frame_id))
+
+    def jacobian(self, q: npt.ArrayLike) -> FloatArray:
+        """6×nq tool Jacobian, LOCAL_WORLD_ALIGNED: rows 0..2 linear velocity of the
+        tool point in base axes, rows 3..5 angular velocity in base axes."""
+        qv = np.asarray(q, dtype=np.float64)
+        J = pin.computeFrameJacobian(
+            self._model, self._data, qv, self._frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return np.array(J, dtype=np.float64)
+
+    def solve(self, target: pin.SE3, q_seed: npt.ArrayLike) -> IkResult:
+        """Joint angles that put the tool at ``target`` (``armMtool``), from ``q_seed``.
+
+        Warm-started damped least squares; see the module docstring for the
+        priorities. If that cannot meet the target and ``branch_search`` is on,
+        the closed-form branches are tried as seeds; the first that converges
+        wins, otherwise the local result (closest reachable pose) is returned.
+        """
+        q = np.array(q_seed, dtype=np.float64).reshape(self._nq)
+        if not math.isfinite(float(q @ q)):
+            q = np.where(np.isfinite(q), q, self._mid)
+        q = np.minimum(np.maximum(q, self._lo), self._hi)
+        p_t = np.array(target.translation, dtype=np.float64)
+        R_t = np.array(target.rotation, dtype=np.float64)
+        if not (math.isfinite(float(p_t @ p_t)) and math.isfinite(float(np.sum(R_t)))):
+            return self._result(q, False, 0, math.inf, math.inf, True)
+        p = self._params
+        if not p.branch_search or self._geometry is None:
+            return self._iterate(p_t, R_t, q, p.max_iterations)
+        # A warm start converges within a couple of iterations; one that has not
+        # after branch_search_after is a cold start or a blocked branch: the
+        # closed-form branches are cheaper than iterating on.
+        first = self._iterate(p_t, R_t, q, min(p.branch_search_after, p.max_iterations))
+        if first.converged:
+            return first
+        used = first.iterations
+        for candidate in self.closed_form(target, q):
+            trial = self._iterate(p_t, R_t, candidate, p.max_iterations - used)
+            used += trial.iterations
+            if trial.converged:
+                return self._result(
+                    trial.q, True, used, trial.position_error_m, trial.orientation_error_rad, False
+                )
+            if used >= p.max_iterations:
+                break
+        if first.saturated or used >= p.max_iterations:
+            return self._result(
+                first.q,
+                False,
+                used,
+                first.position_error_m,
+                first.orientation_error_rad,
+                first.saturated,
+            )
+        rest = self._iterate(p_t, R_t, first.q, p.max_iterations - used)
+        return self._result(
+            rest.q,
+            rest.converged,
+            used + rest.iterations,
+            rest.position_error_m,
+            rest.orientation_error_rad,
+            rest.saturated,
+        )
+
+    def closed_form(self, target: pin.SE3, q_ref: npt.ArrayLike) -> list[FloatArray]:
+        """Closed-form solutions inside the limits, nearest ``q_ref`` first.
+
+        Exact for a model with the ideal structure; otherwise a seed for
+        :meth:`solve`. Up to 8 (2 azimuth × 2 elbow × 2 wrist branches); empty
+        when the target is out of reach or the model lacks the structure (see
+        :attr:`has_closed_form`).
+        """
+        g = self._geometry
+        if g is None:
+            return []
+        ref = [float(v) for v in np.asarray(q_ref, dtype=np.float64).reshape(self._nq)]
+        lo = self._lo.tolist()
+        hi = self._hi.tolist()
+        R_t = np.asarray(target.rotation, dtype=np.float64)
+        centre = np.asarray(target.translation) - g.tool_distance * (R_t @ g.tool_axis)
+        cx, cy, cz = (float(v) for v in g.base_M_azimuth.actInv(centre))
+        target_M_euler = R_t @ g.tool_M_euler
+        # Azimuth: the wrist centre must lie in the arm plane, plane_offset along
+        # the shoulder axis: A cos θ0 + B sin θ0 = offset.
+        nx, ny = g.plane_normal
+        A = cx * nx + cy * ny
+        B = cy * nx - cx * ny
+        rho = math.hypot(A, B)
+        if rho < 1e-9 or abs(g.plane_offset) > rho:
+            return []
+        phi = math.atan2(B, A)
+        spread = math.acos(g.plane_offset / rho)
+        l1x, l1y = g.upper_arm
+        l2x, l2y = g.forearm
+        L1 = math.hypot(l1x, l1y)
+        L2 = math.hypot(l2x, l2y)
+        alpha = math.atan2(l1y, l1x) - math.atan2(l2y, l2x)
+        sx, sy, sz = g.shoulder_origin
+        px, py, pz = g.plane_x
+        qx, qy, qz = g.plane_y
+        tau = g.pitch_axis_angle
+        model, data = self._model, self._data
+        q_arm = np.zeros(self._nq)
+        out: list[list[float]] = []
+        for az_raw in (phi + spread, phi - spread):
+            az = _wrap_near(az_raw, 0.0)
+            ca, sa = math.cos(az), math.sin(az)
+            rx = ca * cx + sa * cy - sx  # wrist centre in the azimuth link frame,
+            ry = -sa * cx + ca * cy - sy  # relative to the shoulder
+            rz = cz - sz
+            X = rx * px + ry * py + rz * pz
+            Y = rx * qx + ry * qy + rz * qz
+            k = (X * X + Y * Y - L1 * L1 - L2 * L2) / (2.0 * L1 * L2)
+            if abs(k) > 1.0:
+                continue
+            for bend in (math.acos(k), -math.acos(k)):
+                el = _wrap_near(bend + alpha, 0.0)
+                ce, se = math.cos(el), math.sin(el)
+                vx = l1x + ce * l2x - se * l2y
+                vy = l1y + se * l2x + ce * l2y
+                sh = _wrap_near(math.atan2(Y, X) - math.atan2(vy, vx), 0.0)
+                q_arm[0], q_arm[1], q_arm[2] = az, sh, el
+                pin.forwardKinematics(model, data, q_arm)
+                # Wrist rotation in the roll joint frame (roll = 0): a ZYZ set.
+                K = (np.asarray(data.oMi[4].rotation).T @ target_M_euler).tolist()
+                beta = math.atan2(math.hypot(K[0][2], K[1][2]), K[2][2])
+                if beta < 1e-9:  # wrist singular: only roll + wrist is defined
+                    roll = ref[3]
+                    wrist = math.atan2(K[1][0], K[0][0]) - roll
+                else:
+                    roll = math.atan2(K[1][2], K[0][2]) - tau
+                    wrist = math.atan2(K[2][1], -K[2][0]) + tau
+                for r, p, w in ((roll, beta, wrist), (roll + math.pi, -beta, wrist + math.pi)):
+                    q = [az, sh, el, _wrap_near(r, ref[3]), p, _wrap_near(w, ref[5])]
+                    if all(
+                        lo_i - 1e-9 <= v <= hi_i + 1e-9
+                        for v, lo_i, hi_i in zip(q, lo, hi, strict=True)
+                    ):
+                        out.append(q)
+        out.sort(key=lambda q: sum((v - r) ** 2 for v, r in zip(q, ref, strict=True)))
+        return [np.minimum(np.maximum(np.array(q), self._lo), self._hi) for q in out]
+
+    # -- internals -----------------------------------------------------------------
+
+    def _iterate(self, p_t: FloatArray, R_t: FloatArray, q: FloatArray, budget: int) -> IkResult:
+        """The damped least-squares loop from ``q`` (already inside the limits).
+
+        While the target looks reachable (the error at least halves each
+        iteration and no limit is touched) it takes the plain damped Gauss-Newton
+        step on the full 6-D error, which for a reachable target ends at the same
+        solution as the prioritised step and costs a third of it. From the first
+        sign of trouble it switches to the prioritised, limit-aware step for the
+        rest of the solve, so every non-converged result is that scheme's optimum.
+
+        A step that does not improve the merit (position error plus a token
+        weight on orientation) is taken back and retried with a smaller trust
+        radius and a smaller share of the orientation step: moving in the
+        position task's null space changes the position at second order, and
+        without this a large orientation error would keep pushing the position
+        off its optimum. When steps stop making progress the pose is a
+        stationary point: ``saturated``.
+        """
+        p = self._params
+        lo, hi = self._lo, self._hi
+        model, data, fid = self._model, self._data, self._frame_id
+        lwa = pin.LOCAL_WORLD_ALIGNED
+        jac = pin.computeFrameJacobian
+        log3 = pin.log3
+        lam0 = p.damping * p.damping
+        # Steps are accepted only if they lower pos_err + merit_weight * ori_err:
+        # one radian of orientation is worth one position tolerance, so the
+        # position can never be traded for more than that.
+        merit_weight = p.position_tolerance_m
+        progress_floor = 1e-3 * p.position_tolerance_m
+        radius = p.max_step_rad
+        share = 1.0  # of the orientation step
+        full_steps = True
+        prev: tuple[FloatArray, FloatArray, FloatArray, float, float] | None = None
+        converged = stalled = False
+        iterations = 0
+        while True:
+            # One pinocchio call: joint placements, the tool placement and J at q.
+            J = jac(model, data, q, fid, lwa)
+            oMtool = data.oMf[fid]
+            e = np.empty(6)
+            e[:3] = p_t - oMtool.translation
+            e[3:] = log3(R_t @ oMtool.rotation.T)
+            ep = e[:3]
+            eo = e[3:]
+            pos_err = math.sqrt(float(ep @ ep))
+            ori_err = math.sqrt(float(eo @ eo))
+            if pos_err <= p.position_tolerance_m and ori_err <= p.orientation_tolerance_rad:
+                converged = True
+                break
+            merit = pos_err + merit_weight * ori_err
+            if prev is not None:
+                prev_merit = prev[3] + merit_weight * prev[4]
+                worse = not merit < prev_merit  # also catches NaN
+                if full_steps and (worse or pos_err + ori_err > 0.5 * (prev[3] + prev[4])):
+                    full_steps = False  # not Newton-like progress: target may be out of reach
+                    if worse:
+                        q, J, e, pos_err, ori_err = prev
+                elif worse:
+                    q, J, e, pos_err, ori_err = prev
+                    radius *= 0.25
+                    share *= 0.25
+                    if radius < p.stall_step_rad:
+                        stalled = True
+                        break
+                elif not full_steps:
+                    if prev_merit - merit < progress_floor:
+                        stalled = True
+                        break
+                    radius = min(p.max_step_rad, 2.0 * radius)
+                    share = min(1.0, 2.0 * share)
+            if iterations >= budget:
+                break
+            dq: FloatArray | None = None
+            if full_steps:
+                dq = _solve_vec(J.T @ J + self._damp_full, J.T @ e)
+                q_new = q + dq
+                if (
+                    not float(abs(dq).max()) <= p.max_step_rad  # also catches NaN
+                    or (q_new < lo).any()
+                    or (q_new > hi).any()
+                ):
+                    full_steps = False
+                    dq = None
+            if dq is None:
+                # Levenberg-Marquardt damping grows with the residual, as a far
+                # (unreachable) target makes the Gauss-Newton model poor.
+                dq = self._limited_step(
+                    J,
+                    e,
+                    q,
+                    lam0 + p.residual_damping * pos_err * pos_err,
+                    lam0 + p.residual_damping * ori_err * ori_err,
+                    share,
+                )
+                if dq is None:  # non-finite arithmetic: keep the last good q
+                    break
+            step = float(abs(dq).max())
+            if step < p.stall_step_rad:
+                stalled = True
+                break
+            if step > radius:
+                dq *= radius / step
+            prev = (q, J, e, pos_err, ori_err)
+            q = np.minimum(np.maximum(q + dq, lo), hi)
+            iterations += 1
+        return self._result(q, converged, iterations, pos_err, ori_err, stalled)
+
+    def _result(
+        self,
+        q: FloatArray,
+        converged: bool,
+        iterations: int,
+        pos_err: float,
+        ori_err: float,
+        stalled: bool,
+    ) -> IkResult:
+        return IkResult(
+            q=q,
+            converged=converged,
+            iterations=iterations,
+            error=math.hypot(pos_err, self._params.orientation_weight * ori_err),
+            position_error_m=pos_err,
+            orientation_error_rad=ori_err,
+            saturated=(not converged) and stalled,
+        )
+
+    def _limited_step(
+        self,
+        J: FloatArray,
+        e: FloatArray,
+        q: FloatArray,
+        lam_pos2: float,
+        lam_ori2: float,
+        share: float,
+    ) -> FloatArray | None:
+        """Prioritised step with every joint kept inside its limits.
+
+        Joints whose step would cross a limit are pinned on that limit; the free
+        joints' step is then solved again with the pinned joints' motion taken
+        out of the error. At most nq rounds, usually one.
+        """
+        dq = self._priority_step(J, e, lam_pos2, lam_ori2, share)
+        if dq is None:
+            return None
+        q_new = q + dq
+        out = (q_new < self._lo) | (q_new > self._hi)
+        if not out.any():
+            return dq
+        pinned = np.zeros(self._nq, dtype=bool)
+        pinned_dq = np.zeros(self._nq)
+        for _ in range(self._nq):
+            pinned |= out
+            on_limit = np.minimum(np.maximum(q_new, self._lo), self._hi) - q
+            pinned_dq[out] = on_limit[out]
+            free = ~pinned
+            if not free.any():
+                return pinned_dq.copy()
+            dq_free = self._priority_step(J * free, e - J @ pinned_dq, lam_pos2, lam_ori2, share)
+            if dq_free is None:
+                return None
+            dq = np.where(pinned, pinned_dq, dq_free)
+            q_new = q + dq
+            out = ((q_new < self._lo) | (q_new > self._hi)) & free
+            if not out.any():
+                break
+        return dq
+
+    def _priority_step(
+        self, J: FloatArray, e: FloatArray, lam_pos2: float, lam_ori2: float, share: float
+    ) -> FloatArray | None:
+        """Damped two-level step: position task, then orientation in its null space."""
+        Jp = J[:3]
+        Jo = J[3:]
+        JJ = Jp @ Jp.T
+        m = np.empty((2, 3, 3))
+        m[0] = JJ
+        m[1] = JJ
+        m[0].flat[::4] += lam_pos2
+        m[1].flat[::4] += _PROJECTOR_EPS2
+        rhs = np.empty((2, 3, self._nq + 1))
+        rhs[:, :, 0] = e[:3]
+        rhs[:, :, 1:] = Jp
+        x = _solve_mat(m, rhs)
+        dq1 = Jp.T @ x[0, :, 0]
+        N = self._eye - Jp.T @ x[1, :, 1:]
+        JoN = Jo @ N
+        M2 = JoN @ JoN.T
+        M2.flat[::4] += lam_ori2
+        y = _solve_vec(M2, e[3:] - Jo @ dq1)
+        # JoN.T = N @ Jo.T already lies in the null space of the position task.
+        dq: FloatArray = dq1 + share * (JoN.T @ y)
+        if not math.isfinite(float(dq @ dq)):
+            return None
+        return dq
