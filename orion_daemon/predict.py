@@ -189,8 +189,8 @@ class KalmanParams:
     q_accel_translation: float = 1e-4
     q_accel_rotation: float = 1e-4
     #: harmonic: random-walk density of the centre of motion, m²/s and rad²/s.
-    q_centre_translation: float = 1e-4
-    q_centre_rotation: float = 1e-4
+    q_centre_translation: float = 3e-5
+    q_centre_rotation: float = 3e-5
     #: harmonic: random-walk density of ω², (rad/s)⁴/s.
     q_omega2: float = 1e-3
     #: harmonic: highest oscillation frequency believed, rad/s.
