@@ -52,6 +52,9 @@ except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy
 #: leaks into the position task at an unreachable target.
 _PROJECTOR_EPS2 = 1e-10
 
+#: Consecutive refused steps after which the iterate counts as stationary.
+_MAX_REJECTIONS = 3
+
 
 @dataclass(frozen=True, slots=True)
 class IkParams:
@@ -487,8 +490,10 @@ class ArmKinematics:
         # one radian of orientation is worth one position tolerance, so the
         # position can never be traded for more than that.
         merit_weight = p.position_tolerance_m
-        progress_floor = 1e-3 * p.position_tolerance_m
+        progress_floor = 1e-2 * p.position_tolerance_m
         radius = p.max_step_rad
+        last_step = radius
+        rejections = 0
         share = 1.0  # of the orientation step
         full_steps = True
         prev: tuple[FloatArray, FloatArray, FloatArray, float, float] | None = None
@@ -518,12 +523,16 @@ class ArmKinematics:
                         q, J, e, pos_err, ori_err = prev
                 elif worse:
                     q, J, e, pos_err, ori_err = prev
-                    radius *= 0.25
+                    radius = 0.25 * min(radius, last_step)
                     share *= 0.25
-                    if radius < p.stall_step_rad:
+                    rejections += 1
+                    # Three refusals in a row shrink the step 64-fold: no nearby
+                    # improvement is left, this is the closest reachable pose.
+                    if rejections >= _MAX_REJECTIONS or radius < p.stall_step_rad:
                         stalled = True
                         break
                 elif not full_steps:
+                    rejections = 0
                     if prev_merit - merit < progress_floor:
                         stalled = True
                         break
@@ -561,6 +570,8 @@ class ArmKinematics:
                 break
             if step > radius:
                 dq *= radius / step
+                step = radius
+            last_step = step
             prev = (q, J, e, pos_err, ori_err)
             q = np.minimum(np.maximum(q + dq, lo), hi)
             iterations += 1
