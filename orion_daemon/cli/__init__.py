@@ -1,0 +1,76 @@
+"""``orionctl``: the operator's command line for a running orion-daemon.
+
+One module per subcommand (``status``, ``mode``, ``watch``, ``param``,
+``reset``, ``relatch``), each with ``add_subparser(subparsers)`` setting a
+``func(args, ctx) -> exit code``; :mod:`orion_daemon.cli.main` discovers them.
+This package imports only the standard library, so the CLI starts quickly and
+runs on a machine without the daemon's numerical stack.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from orion_daemon.cli.client import (
+    EXIT_NOT_RUNNING,
+    EXIT_OK,
+    EXIT_PERMISSION,
+    EXIT_PROTOCOL,
+    EXIT_REFUSED,
+    EXIT_USAGE,
+    CliError,
+    ControlClient,
+    NotRunning,
+    PermissionDenied,
+    ProtocolFailure,
+    RequestFailed,
+)
+
+__all__ = [
+    "DEFAULT_SOCKET",
+    "EXIT_NOT_RUNNING",
+    "EXIT_OK",
+    "EXIT_PERMISSION",
+    "EXIT_PROTOCOL",
+    "EXIT_REFUSED",
+    "EXIT_USAGE",
+    "CliError",
+    "Context",
+    "ControlClient",
+    "NotRunning",
+    "PermissionDenied",
+    "ProtocolFailure",
+    "RequestFailed",
+    "default_socket",
+]
+
+#: Where the daemon listens (ControlConfig.socket's default; a test checks they agree).
+DEFAULT_SOCKET = Path("/run/orion-daemon/control.sock")
+SOCKET_ENV = "ORION_SOCKET"
+DEFAULT_TIMEOUT_S = 5.0
+
+
+def default_socket() -> Path:
+    return Path(os.environ.get(SOCKET_ENV) or DEFAULT_SOCKET)
+
+
+@dataclass
+class Context:
+    """What every subcommand gets: where to connect and where to print."""
+
+    socket: Path
+    timeout: float
+    out: TextIO
+    err: TextIO
+    debug: bool = False
+
+    def client(self) -> ControlClient:
+        return ControlClient(self.socket, self.timeout)
+
+    def print(self, *lines: str) -> None:
+        for line in lines:
+            self.out.write(line + "\n")
+        self.out.flush()
