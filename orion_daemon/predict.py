@@ -186,8 +186,8 @@ class KalmanParams:
     sigma_angle_rad: float = 0.003
     sigma_velocity_mps: float = 0.01
     #: harmonic: white-acceleration spectral density, m²/s³ and rad²/s³.
-    q_accel_translation: float = 1e-4
-    q_accel_rotation: float = 1e-4
+    q_accel_translation: float = 3e-4
+    q_accel_rotation: float = 3e-4
     #: harmonic: random-walk density of the centre of motion, m²/s and rad²/s.
     q_centre_translation: float = 3e-5
     q_centre_rotation: float = 3e-5
@@ -202,6 +202,11 @@ class KalmanParams:
     q_rotation: float = 0.01
     #: ca: time constant with which the extrapolated acceleration decays, s.
     accel_decay_s: float = 0.6
+    #: Process-noise adaptation: EMA coefficient of each axis' normalised
+    #: innovation squared (NIS) per fix (0 disables); while the NIS mean exceeds
+    #: 1 the model's process noise is scaled by it, at most by ``adapt_limit``.
+    adapt_alpha: float = 0.1
+    adapt_limit: float = 100.0
     #: Innovation gate: reject when y²/S exceeds this chi-square value (1 dof).
     gate_chi2: float = 25.0
     #: After this many consecutive gated fixes on an axis, accept and move it there.
@@ -243,6 +248,10 @@ class KalmanParams:
                 "init_omega_radps", self.init_omega_radps, "a frequency in [0, max_omega_radps]"
             )
         check_positive("accel_decay_s", self.accel_decay_s, "a time constant > 0 s")
+        if not 0.0 <= self.adapt_alpha <= 1.0:
+            raise Invalid("adapt_alpha", self.adapt_alpha, "a value in [0, 1]")
+        if not self.adapt_limit >= 1.0:
+            raise Invalid("adapt_limit", self.adapt_limit, "a factor >= 1")
         if not self.gate_chi2 >= 1.0:
             raise Invalid("gate_chi2", self.gate_chi2, "a chi-square threshold >= 1")
         if self.max_consecutive_outliers < 1:
@@ -465,7 +474,7 @@ def _series_cs(x: float) -> tuple[float, float, float, float]:
 class _AxisFilter:
     """One axis: state vector, full covariance, its own filter time and fix count."""
 
-    __slots__ = ("P", "n", "rejects", "t", "x")
+    __slots__ = ("P", "n", "nis", "qscale", "rejects", "t", "x")
 
     def __init__(self, dim: int) -> None:
         self.n = 0  # accepted position fixes since (re)start; 0 = uninitialised
@@ -473,6 +482,13 @@ class _AxisFilter:
         self.x = [0.0] * dim
         self.P = [[0.0] * dim for _ in range(dim)]
         self.rejects = 0
+        self.nis = 1.0  # running mean of the normalised innovation squared
+        self.qscale = 1.0  # process-noise inflation it drives
+
+    def adapt(self, nis: float, alpha: float, limit: float) -> None:
+        """Inflate the process noise while innovations stay larger than the model expects."""
+        self.nis += alpha * (nis - self.nis)
+        self.qscale = min(max(self.nis, 1.0), limit)
 
     def propagated(self, dt: float) -> tuple[list[float], list[list[float]]]:
         """State and covariance ``dt`` after the filter time (not stored)."""
@@ -539,7 +555,7 @@ class _CAAxis(_AxisFilter):
         r02 = p02 + dt * p12 + h * p22
         r11 = p11 + dt * p12
         r12 = p12 + dt * p22
-        q = self.q
+        q = self.q * self.qscale
         d2 = dt * dt
         d3 = d2 * dt
         n00 = r00 + dt * r01 + h * r02 + q * d3 * d2 / 20.0
@@ -615,7 +631,7 @@ class _HarmonicAxis(_AxisFilter):
         P0, P1, P2, P3 = self.P
         a0 = [f00 * P0[j] + f01 * P1[j] + f02 * P2[j] + f03 * P3[j] for j in range(4)]
         a1 = [f10 * P0[j] + f11 * P1[j] + f12 * P2[j] + f13 * P3[j] for j in range(4)]
-        qa = self.q_accel
+        qa = self.q_accel * self.qscale
         n00 = a0[0] * f00 + a0[1] * f01 + a0[2] * f02 + a0[3] * f03 + qa * d2 * dt / 3.0
         n01 = a0[0] * f10 + a0[1] * f11 + a0[2] * f12 + a0[3] * f13 + qa * d2 / 2.0
         n11 = a1[0] * f10 + a1[1] * f11 + a1[2] * f12 + a1[3] * f13 + qa * dt
@@ -700,13 +716,19 @@ class KalmanPredictor:
     fit one frequency, which is also why the paper's μ/λ had to be tuned. The
     harmonic model learns the frequency from the data. On the paper's
     scenarios (20 cm radius, 5/10/20 cm/s, 5 Hz, 3 mm noise, 1 s horizon) it
-    reaches less than half the RMS error of the paper's predictor with μ/λ
-    tuned per scenario; the CA model loses to it at 20 cm/s. :func:`evaluate`
-    reproduces the comparison. Its prediction is also bounded by the present
-    amplitude of motion, where CA's ``a·h²`` is not.
+    predicts to 1.0/1.2/0.8 cm RMS, where the paper's predictor with μ/λ tuned
+    for each scenario reaches 1.4/3.4/4.5 cm and the CA model 2.5/2.8/7.6 cm;
+    :func:`evaluate` reproduces the comparison. Its prediction is also bounded
+    by the present amplitude of motion, where CA's ``a·h²`` is not. Known
+    limit: a strong second, faster component (e.g. 5 cm at 1.7 rad/s on top
+    of the 20 cm circle) is not one oscillation; there it is no better than
+    the others (~7 cm, paper ~6 cm) — what is unpredictable at 1 s stays so.
 
     Process noise scales with each sample's own interval, so irregular rates
-    and missed fixes need nothing special. Pose fixes measure ``p``; DVL
+    and missed fixes need nothing special. It is also inflated while an
+    axis' innovations stay larger than the model expects (running mean of
+    the normalised innovation squared, ``adapt_alpha``), so unmodelled motion
+    widens the filter instead of tripping the gate fix after fix. Pose fixes measure ``p``; DVL
     samples measure ``v`` of the translational axes after rotation from the
     vehicle frame into the world with the attitude estimate at the sample's
     time (isotropic DVL noise stays isotropic under rotation, so the per-axis
@@ -819,6 +841,8 @@ class KalmanPredictor:
                 z = _unwrap_near(z, x[0])
             y, s = _innovation(x, P, 0, z, self._var_z[i])
             gated = y * y > p.gate_chi2 * s
+            if p.adapt_alpha > 0.0:
+                ax.adapt(min(y * y / s, p.gate_chi2), p.adapt_alpha, p.adapt_limit)
             if gated and ax.rejects < p.max_consecutive_outliers:
                 outlier = True
             plans.append((i, z, x, P, y, s, gated))
@@ -1189,6 +1213,7 @@ def best_paper_params(
     mus: Sequence[float] = _MU_GRID,
     lams: Sequence[float] = _LAM_GRID,
     duration_s: float = 60.0,
+    axes: Sequence[int] = (0, 1, 2),
 ) -> tuple[PaperParams, tuple[float, ...]]:
     """Grid-search the paper's μ/λ for the lowest mean RMS over ``trajectories``.
 
@@ -1208,6 +1233,7 @@ def best_paper_params(
                     noise_m,
                     seed,
                     duration_s=duration_s,
+                    axes=axes,
                 )
                 for trajectory in trajectories
             )

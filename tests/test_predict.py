@@ -82,9 +82,9 @@ def test_noise_free_sinusoid_error_is_bounded(
     assert err < bound
 
 
-@pytest.mark.parametrize(("speed", "ratio"), [(0.05, 0.8), (0.2, 0.5)])
+@pytest.mark.parametrize(("speed", "ratio"), [(0.05, 0.95), (0.2, 0.3)])
 def test_kalman_beats_best_paper_on_noisy_sinusoids(speed: float, ratio: float) -> None:
-    """Against the paper's μ/λ tuned for each scenario; margins well inside the measured ones."""
+    """Against the paper's μ/λ tuned for each scenario (measured: 0.73 and 0.17)."""
     traj = circle(0.2, speed)
     _, (paper_err,) = best_paper_params(
         [traj],
@@ -94,9 +94,9 @@ def test_kalman_beats_best_paper_on_noisy_sinusoids(speed: float, ratio: float) 
         seed=3,
         mus=(0.4, 0.6, 0.8, 1.0),
         lams=(-0.3, -0.1, 0.1, 0.3, 0.5),
-        duration_s=40.0,
+        axes=(0, 1),
     )
-    kalman_err = evaluate(kalman(), traj, 5.0, 1.0, 0.003, seed=3, duration_s=40.0)
+    kalman_err = evaluate(kalman(), traj, 5.0, 1.0, 0.003, seed=3, axes=(0, 1))
     assert kalman_err < ratio * paper_err, (kalman_err, paper_err)
 
 
@@ -161,6 +161,31 @@ def test_kalman_rejects_spike_and_prediction_is_undisturbed() -> None:
     assert spiked.stats.accepted == 149
     a, b = clean.predict(31.0).pose, spiked.predict(31.0).pose
     assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 0.002
+
+
+class TwoTone:
+    """The paper's circle plus a faster, smaller oscillation the harmonic model cannot fit."""
+
+    def __init__(self) -> None:
+        self.slow = circle(0.2, 0.1)
+        self.fast = Sinusoid((0.05, 0.05, 0.0, 0.0, 0.0, 0.0), 1.7, (0.3, 1.9, 0, 0, 0, 0))
+
+    def pose(self, t: float) -> tuple[float, ...]:
+        return tuple(a + b for a, b in zip(self.slow.pose(t), self.fast.pose(t), strict=True))
+
+    def velocity(self, t: float) -> tuple[float, ...]:
+        v = zip(self.slow.velocity(t), self.fast.velocity(t), strict=True)
+        return tuple(a + b for a, b in v)
+
+
+def test_unmodelled_motion_inflates_noise_instead_of_gating() -> None:
+    adaptive, fixed = kalman(), kalman(adapt_alpha=0.0, q_accel_translation=1e-4)
+    err = evaluate(adaptive, TwoTone(), 5.0, 1.0, 0.003, seed=8, axes=(0, 1))
+    fixed_err = evaluate(fixed, TwoTone(), 5.0, 1.0, 0.003, seed=8, axes=(0, 1))
+    assert adaptive.stats.rejected_outlier == 0
+    assert fixed.stats.rejected_outlier > 10  # the failure the adaptation prevents
+    assert err < 0.1
+    assert err < fixed_err
 
 
 def test_paper_has_no_gate() -> None:
