@@ -14,8 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from orion_daemon.controller import CompensationParams
 from orion_daemon.errors import ConfigError
+from orion_daemon.kinematics import IkParams
 from orion_daemon.limits import JointLimit
+from orion_daemon.predict import PredictorConfig
 from orion_daemon.schema import Invalid, check_positive, load_dataclass, read_yaml
 
 CONFIG_VERSION = 1
@@ -208,6 +211,9 @@ class Config:
     arm: ArmConfig
     can: CanConfig
     tasks: TaskRates = field(default_factory=TaskRates)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    compensation: CompensationParams = field(default_factory=CompensationParams)
+    ik: IkParams = field(default_factory=IkParams)
     control: ControlConfig = field(default_factory=ControlConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     #: The file this configuration came from (set by the loader).

@@ -14,14 +14,18 @@ from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import structlog
 
 from orion_daemon.canbus import CanEdge
 from orion_daemon.clock import Clock
 from orion_daemon.codec import Codec, CounterCheck
+from orion_daemon.compensation import pose6_to_se3
 from orion_daemon.config import BusConfig, Config
+from orion_daemon.controller import Controller
+from orion_daemon.kinematics import ArmKinematics, load_arm_model
 from orion_daemon.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
-from orion_daemon.params import ParamRegistry
+from orion_daemon.params import ParamRegistry, Tunable
 from orion_daemon.records import (
     ArmFeedbackAux,
     ArmFeedbackHalf,
@@ -31,6 +35,7 @@ from orion_daemon.records import (
     Record,
 )
 from orion_daemon.timing import TaskTiming, run_periodic
+from orion_daemon.trajectory import TrajectoryStep
 
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "master": ("master_a", "master_b", "master_aux"),
@@ -108,12 +113,37 @@ class Daemon:
         self._rejects_at_last_beat = 0
         self.fault_reason: str | None = None
         self.timing = {
+            "predictor": TaskTiming("predictor", 1.0 / cfg.tasks.predictor_hz),
+            "compensation": TaskTiming("compensation", 1.0 / cfg.tasks.compensation_hz),
             "command": TaskTiming("command", 1.0 / cfg.tasks.command_hz),
             "status": TaskTiming("status", 1.0 / cfg.tasks.status_hz),
         }
         self.nav_samples = 0
         self.started = False
+        model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
+        self.kin = ArmKinematics(
+            model,
+            cfg.arm.tool_frame,
+            [j.min for j in cfg.arm.joints],
+            [j.max for j in cfg.arm.joints],
+            cfg.ik,
+        )
+        mount = cfg.arm.mount
+        self.controller = Controller(
+            self.kin,
+            cfg.arm.joints,
+            pose6_to_se3((*mount.xyz, *mount.rpy)),
+            cfg.predictor,
+            cfg.compensation,
+            1.0 / cfg.tasks.command_hz,
+        )
+        # compensated -> bypass: converging on the master before passing it through.
+        self.returning = False
+        self._master_prev: tuple[float, np.ndarray] | None = None  # (t, q) for a velocity
+        self._master_vel = np.zeros(6)
+        self._trajectory_errors_at_beat = 0
         self._params = ParamRegistry()
+        self._register_params()
 
     # ------------------------------------------------------------ inputs
     def age(self, stream: str, now: float | None = None) -> float | None:
@@ -131,14 +161,15 @@ class Daemon:
         if isinstance(rec, MasterArmHalf):
             self.last_input_t["master"] = rec.t
             self.master_q[rec.first_joint : rec.first_joint + 3] = rec.q
-            if self.mode == Mode.BYPASS:
+            if rec.first_joint == 3:
+                self._note_master_velocity(rec.t)
+            if self.mode == Mode.BYPASS and not self.returning:
                 self._bypass_joints(rec.first_joint, rec.q)
         elif isinstance(rec, MasterAux):
             self.last_input_t["master"] = rec.t
             self.master_jaw = rec.jaw
             self.master_comp_request = rec.comp_request
-            if self.mode == Mode.BYPASS:
-                self._bypass_jaw(rec.jaw)
+            self._bypass_jaw(rec.jaw)  # the jaw follows the master in every mode
         elif isinstance(rec, ArmFeedbackHalf):
             self.last_input_t["feedback"] = rec.t
             self.feedback_q[rec.first_joint : rec.first_joint + 3] = rec.q
@@ -152,7 +183,25 @@ class Daemon:
             self.on_nav(rec)
 
     def on_nav(self, sample: NavSample) -> None:
-        """Navigation hook; the compensated mode consumes these."""
+        self.controller.nav_in(sample)
+
+    def master_vector(self) -> np.ndarray | None:
+        """The master arm's joint vector clamped into the limits, or None if incomplete."""
+        if None in self.master_q:
+            return None
+        return np.array(
+            [lim.clamp(float(q)) for lim, q in zip(self.limits, self.master_q, strict=True)]  # type: ignore[arg-type]
+        )
+
+    def _note_master_velocity(self, t: float) -> None:
+        q = self.master_vector()
+        if q is None:
+            return
+        if self._master_prev is not None and t > self._master_prev[0]:
+            v = (q - self._master_prev[1]) / (t - self._master_prev[0])
+            vmax = np.array([lim.velocity for lim in self.limits])
+            self._master_vel = np.clip(v, -vmax, vmax)
+        self._master_prev = (t, q)
 
     # ------------------------------------------------------------ bypass
     def _clamp(self, i: int, q: float) -> float:
@@ -202,13 +251,45 @@ class Daemon:
             self._send("command_aux", [jaw])
 
     def command_tick(self, now: float) -> None:
-        """Command-output task: hold the last position when bypass has no fresh master."""
-        if self.mode == Mode.BYPASS and not self.stale("master", now):
-            return  # bypass commands go out as master frames arrive
-        cmd = self._ensure_command()
-        if cmd is None:
+        """Command-output task at the command rate.
+
+        Bypass: nothing while master frames flow (they are passed on as they
+        arrive), the last position when the master is stale, and after leaving
+        compensation a jerk-limited return onto the master before passthrough.
+        Compensated and hold: one ruckig step. Fault: a planned stop, then hold.
+        """
+        if self.mode == Mode.BYPASS:
+            if self.returning:
+                self._return_to_master(now)
+                return
+            if not self.stale("master", now):
+                return  # bypass commands go out as master frames arrive
+            cmd = self._ensure_command()
+            if cmd is not None:
+                self.send_full_command(cmd, self.command_jaw)
             return
-        self.send_full_command(cmd, self.command_jaw)
+        if self.command_q is None:
+            return
+        if self.mode in (Mode.COMPENSATED, Mode.HOLD):
+            self._send_step(self.controller.output_tick(now))
+        else:  # FAULT
+            self._send_step(self.controller.trajectory.step_stop())
+
+    def _send_step(self, step: TrajectoryStep) -> None:
+        self.command_q = list(step.q)
+        self.send_full_command(self.command_q, self.command_jaw)
+
+    def _return_to_master(self, now: float) -> None:
+        master = self.master_vector()
+        if master is None or self.stale("master", now):
+            self._send_step(self.controller.trajectory.step_stop())
+            return
+        step = self.controller.track(master)
+        self._send_step(step)
+        err = max(abs(a - b) for a, b in zip(step.q, master, strict=True))
+        if err < self.cfg.compensation.return_tolerance_rad and self.controller.trajectory.at_rest:
+            self.returning = False
+            self.log.info("bypass_passthrough", joint_error_rad=round(err, 5))
 
     # ------------------------------------------------------------ status
     def status_bits(self, now: float) -> Status:
@@ -229,6 +310,18 @@ class Daemon:
             bits |= Status.FAULT_LATCHED
         if self.command_q is None:
             bits |= Status.NO_POSITION
+        ctl = self.controller
+        if not ctl.predictor.ready:
+            bits |= Status.PREDICTOR_NOT_READY
+        if ctl.engaged and ctl.target is not None:
+            if ctl.target.saturated:
+                bits |= Status.COMP_SATURATED
+            if not ctl.target.converged:
+                bits |= Status.IK_NOT_CONVERGED
+        if (ctl.engaged and ctl.blend.fading(now)) or self.returning:
+            bits |= Status.COMP_FADING
+        if ctl.trajectory_errors != self._trajectory_errors_at_beat:
+            bits |= Status.TRAJECTORY_ERROR
         return bits | self._beat_bits
 
     def status_tick(self, now: float) -> None:
@@ -249,6 +342,7 @@ class Daemon:
         self._status_counter = (self._status_counter + 1) % 16
         self.edge.send(self.cfg.can.status.bus, frame_id, payload)
         self._rejects_at_last_beat = rejects
+        self._trajectory_errors_at_beat = self.controller.trajectory_errors
         self._beat_bits = Status(0)
 
     def _age_field(self, stream: str, now: float) -> float:
@@ -277,6 +371,9 @@ class Daemon:
             },
             "clamped": dict(zip(self.cfg.arm.joint_names, self.clamp_count, strict=True)),
             "command_q": None if self.command_q is None else [round(q, 5) for q in self.command_q],
+            "saturated": Status.COMP_SATURATED.name in status_names(int(bits)),
+            "returning_to_master": self.returning,
+            "predictor": self.controller.snapshot(now),
             "tasks": {name: t.summary() for name, t in self.timing.items()},
         }
 
@@ -295,17 +392,70 @@ class Daemon:
         return ModeResult(True, self.mode, f"{previous.name.lower()} -> {target.name.lower()}")
 
     def guard(self, target: Mode) -> str | None:
-        """Conditions beyond the table; the compensated mode adds its own."""
+        """Conditions beyond the transition table."""
+        now = self.clock.now()
+        if target in (Mode.COMPENSATED, Mode.HOLD) and self._ensure_command() is None:
+            return "no arm position known yet (no master or feedback frames)"
         if target == Mode.COMPENSATED:
-            return "compensated mode is not available in this build"
+            if self.master_vector() is None or self.stale("master", now):
+                return "master arm is stale"
+            if self.stale("nav", now):
+                return "navigation is stale"
+            if not self.controller.predictor.ready or self.controller.prediction is None:
+                return "predictor not ready (too few navigation fixes)"
         return None
 
+    def _output_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the commands are now, and how fast they move (for a bumpless start)."""
+        q = np.array(self._ensure_command(), dtype=np.float64)
+        step = self.controller.last_step
+        if self.mode != Mode.BYPASS and step is not None:
+            return np.array(step.q), np.array(step.v)
+        if self.controller.engaged or self.returning:
+            st = self.controller.trajectory.state
+            return np.array(st[0]), np.array(st[1])
+        return q, self._master_vel.copy()
+
     def on_mode_change(self, previous: Mode, target: Mode) -> None:
-        """Hook for mode entry/exit actions."""
+        """Entry actions: every one starts from the output's current state (bumpless)."""
+        ctl = self.controller
+        now = self.clock.now()
+        if self.command_q is None:
+            return
+        was_tracking = ctl.engaged or self.returning or previous in (Mode.HOLD, Mode.FAULT)
+        if was_tracking:
+            q, v = ctl.trajectory.state[0], ctl.trajectory.state[1]
+            q_now, v_now = np.array(q), np.array(v)
+        else:
+            q_now, v_now = np.array(self.command_q), self._master_vel.copy()
+        if target == Mode.COMPENSATED:
+            self.returning = False
+            ctl.engage(now, q_now, v_now, hold=False)
+        elif target == Mode.HOLD:
+            self.returning = False
+            if not self.stale("nav", now) and ctl.predicted_vehicle() is not None:
+                ctl.engage(now, q_now, v_now, hold=True)
+            else:
+                ctl.engage_joint_hold(q_now, v_now)
+        elif target == Mode.BYPASS:
+            ctl.disengage()
+            self.returning = previous != Mode.BYPASS
+            if self.returning and not was_tracking:
+                ctl.reset_output(q_now, v_now)
+        elif target == Mode.FAULT:
+            ctl.disengage()
+            self.returning = False
+            if not was_tracking:
+                ctl.reset_output(q_now, v_now)
 
     def relatch(self) -> ModeResult:
-        """Re-latch the compensation reference (compensated mode only)."""
-        return ModeResult(False, self.mode, "not in compensated mode")
+        """Re-latch ``P_0`` to the current prediction; the target moves back onto the master."""
+        if self.mode != Mode.COMPENSATED:
+            return ModeResult(False, self.mode, "not in compensated mode")
+        if not self.controller.relatch():
+            return ModeResult(False, self.mode, "no vehicle prediction to latch")
+        self.log.info("compensation_relatched")
+        return ModeResult(True, self.mode, "compensation reference re-latched")
 
     def params(self) -> ParamRegistry:
         """The tunable parameters (see orion_daemon.params)."""
@@ -336,9 +486,134 @@ class Daemon:
         """Open every bus (BusError on failure)."""
         self.edge.open()
 
+    def predictor_tick(self, now: float) -> None:
+        self.controller.predictor_tick(now, not self.stale("nav", now))
+
+    def compensation_tick(self, now: float) -> None:
+        self.controller.compensation_tick(now, self.master_vector(), not self.stale("nav", now))
+
     def tasks(self) -> dict[str, Any]:
-        """Periodic tasks: name -> tick function (the compensated mode adds its own)."""
-        return {"command": self.command_tick, "status": self.status_tick}
+        """Periodic tasks on independent timers: name -> tick function."""
+        return {
+            "predictor": self.predictor_tick,
+            "compensation": self.compensation_tick,
+            "command": self.command_tick,
+            "status": self.status_tick,
+        }
+
+    def _register_params(self) -> None:
+        ctl = self.controller
+        reg = self._params
+
+        def set_predictor(kind: str) -> None:
+            if self.mode == Mode.COMPENSATED:
+                raise ValueError("predictor: cannot switch while compensating (bypass first)")
+            ctl.set_predictor(dataclasses.replace(ctl.predictor_cfg, kind=kind))  # type: ignore[arg-type]
+
+        def set_kalman(**changes: Any) -> None:
+            if self.mode == Mode.COMPENSATED:
+                raise ValueError("kalman parameters: cannot change while compensating")
+            kalman = dataclasses.replace(ctl.predictor_cfg.kalman, **changes)
+            kalman.check()
+            ctl.set_predictor(dataclasses.replace(ctl.predictor_cfg, kalman=kalman))
+
+        def set_comp(**changes: Any) -> None:
+            ctl.params = dataclasses.replace(ctl.params, **changes)
+
+        reg.register(
+            Tunable(
+                "predictor",
+                "vehicle-motion predictor",
+                lambda: ctl.predictor_cfg.kind,
+                set_predictor,
+                kind=str,
+                choices=("paper", "kalman"),
+            )
+        )
+        reg.register(
+            Tunable(
+                "mu",
+                "paper predictor: velocity term weight μ",
+                lambda: ctl.predictor_cfg.paper.mu,
+                lambda v: ctl.set_paper_params(mu=v),
+                low=0.0,
+                high=5.0,
+            )
+        )
+        reg.register(
+            Tunable(
+                "lam",
+                "paper predictor: acceleration term weight λ",
+                lambda: ctl.predictor_cfg.paper.lam,
+                lambda v: ctl.set_paper_params(lam=v),
+                low=0.0,
+                high=5.0,
+            )
+        )
+        reg.register(
+            Tunable(
+                "paper_horizon_s",
+                "paper predictor: prediction horizon Δt",
+                lambda: ctl.predictor_cfg.paper.horizon_s,
+                lambda v: ctl.set_paper_params(horizon_s=v),
+                low=0.0,
+                high=3.0,
+                unit="s",
+            )
+        )
+        reg.register(
+            Tunable(
+                "kalman_horizon_s",
+                "kalman predictor: prediction horizon",
+                lambda: ctl.predictor_cfg.kalman.horizon_s,
+                lambda v: set_kalman(horizon_s=v),
+                low=0.0,
+                high=3.0,
+                unit="s",
+            )
+        )
+        reg.register(
+            Tunable(
+                "kalman_latency_s",
+                "kalman predictor: command latency",
+                lambda: ctl.predictor_cfg.kalman.latency_s,
+                lambda v: set_kalman(latency_s=v),
+                low=0.0,
+                high=1.0,
+                unit="s",
+            )
+        )
+        reg.register(
+            Tunable(
+                "fade_s",
+                "compensation fade time on navigation loss/return",
+                lambda: ctl.params.fade_s,
+                lambda v: set_comp(fade_s=v),
+                low=0.05,
+                high=10.0,
+                unit="s",
+            )
+        )
+        reg.register(
+            Tunable(
+                "return_tolerance_rad",
+                "compensated->bypass hand-over tolerance",
+                lambda: ctl.params.return_tolerance_rad,
+                lambda v: set_comp(return_tolerance_rad=v),
+                low=1e-4,
+                high=0.05,
+                unit="rad",
+            )
+        )
+        reg.register(
+            Tunable(
+                "feedforward",
+                "velocity/acceleration feed-forward through J⁺",
+                lambda: ctl.params.feedforward,
+                lambda v: set_comp(feedforward=v),
+                kind=bool,
+            )
+        )
 
     async def run(
         self,

@@ -1,0 +1,419 @@
+"""Compensated mode: predictor, compensation + IK, and the jerk-limited output stage.
+
+Three pieces of work, each run by its own periodic task in the daemon and
+sharing state by latest-value handoff:
+
+* :meth:`Controller.predictor_tick` drains the navigation samples received
+  since the last tick (a bounded buffer), updates the predictor, scores its
+  earlier predictions against them, and publishes the vehicle pose predicted
+  for the time a command issued now takes effect.
+* :meth:`Controller.compensation_tick` turns the operator's master pose and
+  the latest prediction into an arm target: ``C^s · armMtool_master`` (see
+  :mod:`orion_daemon.compensation`), solves the IK, and maps the predicted
+  vehicle velocity (and acceleration) through the Jacobian for feed-forward.
+  ``s`` is the blend: it fades out when navigation goes stale and back in when
+  it returns.
+* :meth:`Controller.output_tick` runs ruckig at the command rate towards the
+  latest IK target (extrapolated with its feed-forward velocity), or brings the
+  arm to a planned stop. Every output respects the joint limits.
+
+Nothing here does I/O or reads a clock; ``now`` comes in as an argument.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from orion_daemon.compensation import Compensator, pose6_to_se3, smoothstep5
+from orion_daemon.kinematics import ArmKinematics, IkResult
+from orion_daemon.limits import JointLimit
+from orion_daemon.predict import (
+    PaperParams,
+    Prediction,
+    Predictor,
+    PredictorConfig,
+    ResidualScorer,
+    make_predictor,
+)
+from orion_daemon.records import NavSample
+from orion_daemon.schema import Invalid, check_positive
+from orion_daemon.trajectory import JointTrajectory, TrajectoryStep
+
+FloatArray = npt.NDArray[np.float64]
+
+NAV_BUFFER = 64  # samples between two predictor ticks; more is a stalled task, not data
+
+
+@dataclass(frozen=True, slots=True)
+class CompensationParams:
+    """How compensation engages, fades and hands back to the master."""
+
+    #: Fade time of the compensation when navigation is lost or comes back, s.
+    fade_s: float = 1.0
+    #: compensated -> bypass: joint error below which straight passthrough resumes, rad.
+    return_tolerance_rad: float = 0.002
+    #: Map the predicted vehicle velocity/acceleration through the Jacobian.
+    feedforward: bool = True
+    #: Damping of the Jacobian pseudo-inverse used for feed-forward.
+    feedforward_damping: float = 1e-3
+    #: Sliding window of the live predictor residual, s.
+    residual_window_s: float = 10.0
+    #: A new navigation fix moves the prediction at once; the change is blended
+    #: in over this time (quintic, continuous in position and velocity) so the
+    #: arm target has no steps at the navigation rate. 0 disables.
+    prediction_smoothing_s: float = 0.0
+
+    def check(self) -> None:
+        check_positive("fade_s", self.fade_s, "a fade time > 0 s")
+        check_positive("return_tolerance_rad", self.return_tolerance_rad, "a tolerance > 0 rad")
+        if not self.feedforward_damping >= 0.0:
+            raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
+        check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
+        if not self.prediction_smoothing_s >= 0.0:
+            raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
+
+
+@dataclass(frozen=True, slots=True)
+class IkTarget:
+    """What the compensation task hands to the output task."""
+
+    t: float
+    q: tuple[float, ...]
+    v: tuple[float, ...]  # feed-forward joint velocity
+    a: tuple[float, ...]  # feed-forward joint acceleration
+    saturated: bool
+    converged: bool
+
+
+class Blend:
+    """A smooth fade of the compensation between two levels (quintic smoothstep)."""
+
+    def __init__(self, value: float = 0.0) -> None:
+        self._from = value
+        self._to = value
+        self._t0 = 0.0
+        self._duration = 1.0
+
+    def value(self, now: float) -> float:
+        x = (now - self._t0) / self._duration if self._duration > 0 else 1.0
+        return self._from + (self._to - self._from) * smoothstep5(x)
+
+    def set(self, value: float) -> None:
+        self._from = self._to = value
+
+    def fade_to(self, target: float, now: float, duration: float) -> None:
+        current = self.value(now)
+        self._from, self._to, self._t0 = current, target, now
+        self._duration = duration * abs(target - current)  # a partial fade takes its share
+
+    def fading(self, now: float) -> bool:
+        return self.value(now) != self._to
+
+    @property
+    def target(self) -> float:
+        return self._to
+
+
+class Controller:
+    """State and work of the compensated mode for one arm."""
+
+    def __init__(
+        self,
+        kin: ArmKinematics,
+        limits: tuple[JointLimit, ...],
+        vehicleMarm: pin.SE3,
+        predictor_cfg: PredictorConfig,
+        params: CompensationParams,
+        command_dt: float,
+    ) -> None:
+        self.kin = kin
+        self.limits = limits
+        self.params = params
+        self.predictor_cfg = predictor_cfg
+        self.predictor: Predictor = make_predictor(predictor_cfg)
+        self.scorer = ResidualScorer(params.residual_window_s)
+        self.compensator = Compensator(vehicleMarm)
+        self.trajectory = JointTrajectory(limits, command_dt)
+        self._nav: collections.deque[NavSample] = collections.deque(maxlen=NAV_BUFFER)
+        self.nav_dropped = 0
+        # Latest-value handoffs.
+        self.prediction: Prediction | None = None
+        self._jump: tuple[float, ...] | None = None  # prediction change being blended in
+        self._jump_t = 0.0
+        self.target: IkTarget | None = None
+        self.last_step: TrajectoryStep | None = None
+        # Compensation state.
+        self.blend = Blend(0.0)
+        self.nav_ok = False
+        self._frozen_pred: pin.SE3 | None = None
+        self._hold_pose: pin.SE3 | None = None  # HOLD: the tool pose to keep
+        self._q_seed: FloatArray | None = None
+        self.engaged = False
+        # Figures for status.
+        self.ik_iterations: collections.deque[int] = collections.deque(maxlen=1000)
+        self.ik_saturated = 0
+        self.ik_not_converged = 0
+        self.trajectory_errors = 0
+        self.last_ik: IkResult | None = None
+
+    # ---------------------------------------------------------------- predictor
+    def nav_in(self, sample: NavSample) -> None:
+        """Receive path: hand a navigation sample to the next predictor tick."""
+        if len(self._nav) == self._nav.maxlen:
+            self.nav_dropped += 1
+        self._nav.append(sample)
+
+    def predictor_tick(self, now: float, nav_fresh: bool) -> None:
+        t_pred = now + self.predictor.lookahead_s
+        before = self._published(t_pred) if self._nav and self.predictor.ready else None
+        while self._nav:
+            sample = self._nav.popleft()
+            self.scorer.score(sample)
+            self.predictor.update(sample)
+        if not (nav_fresh and self.predictor.ready):
+            return
+        raw = self.predictor.predict(t_pred)
+        # The live score is of the predictor itself, not of the smoothing.
+        self.scorer.record(raw)
+        if before is not None and self.params.prediction_smoothing_s > 0.0:
+            self._jump = tuple(b - r for b, r in zip(before.pose, raw.pose, strict=True))
+            self._jump_t = t_pred
+        self.prediction = self._smoothed(raw)
+
+    def _published(self, t: float) -> Prediction:
+        return self._smoothed(self.predictor.predict(t))
+
+    def _smoothed(self, raw: Prediction) -> Prediction:
+        tau = self.params.prediction_smoothing_s
+        if self._jump is None or tau <= 0.0:
+            return raw
+        x = (raw.t - self._jump_t) / tau
+        if x >= 1.0:
+            self._jump = None
+            return raw
+        x = max(x, 0.0)
+        keep = 1.0 - smoothstep5(x)
+        rate = -30.0 * x * x * (1.0 - x) * (1.0 - x) / tau  # d(keep)/dt
+        return Prediction(
+            raw.t,
+            tuple(p + j * keep for p, j in zip(raw.pose, self._jump, strict=True)),
+            tuple(v + j * rate for v, j in zip(raw.velocity, self._jump, strict=True)),
+            raw.accel,
+        )
+
+    def set_predictor(self, cfg: PredictorConfig) -> None:
+        """Replace the predictor (not while compensating: a new one needs warm-up)."""
+        self.predictor_cfg = cfg
+        self.predictor = make_predictor(cfg)
+        self.scorer.reset()
+        self.prediction = None
+        self._jump = None
+
+    def set_paper_params(self, **changes: Any) -> None:
+        params = dataclasses.replace(self.predictor_cfg.paper, **changes)
+        params.check()
+        self.predictor_cfg = dataclasses.replace(self.predictor_cfg, paper=params)
+        if self.predictor.name == "paper":
+            self.predictor.params = params  # type: ignore[attr-defined]
+
+    # ------------------------------------------------------------- engagement
+    def predicted_vehicle(self) -> pin.SE3 | None:
+        if self._frozen_pred is not None:
+            return self._frozen_pred
+        if self.prediction is None:
+            return None
+        return pose6_to_se3(self.prediction.pose)
+
+    def engage(self, now: float, q_now: FloatArray, v_now: FloatArray, hold: bool) -> bool:
+        """Latch ``P_0`` with zero offset and start tracking from the arm's state.
+
+        ``hold`` keeps the current tool pose instead of following the master.
+        """
+        pred = self.predicted_vehicle()
+        if pred is None:
+            return False
+        self._frozen_pred = None
+        self.compensator.latch(pred)
+        self.blend.set(1.0)
+        self.nav_ok = True
+        self._hold_pose = self.kin.fk(q_now) if hold else None
+        self._q_seed = np.array(q_now, dtype=np.float64)
+        self.trajectory.reset(list(q_now), list(v_now))
+        self.target = None
+        self.engaged = True
+        return True
+
+    def engage_joint_hold(self, q_now: FloatArray, v_now: FloatArray) -> None:
+        """Hold in joint space (no navigation): a planned stop, then stay."""
+        self.engaged = False
+        self.target = None
+        self._hold_pose = None
+        self.trajectory.reset(list(q_now), list(v_now))
+
+    def relatch(self) -> bool:
+        """Re-latch ``P_0`` to the current prediction (the target returns to the master)."""
+        pred = self.predicted_vehicle()
+        if pred is None or not self.engaged:
+            return False
+        self.compensator.latch(pred)
+        return True
+
+    def disengage(self) -> None:
+        self.engaged = False
+        self.target = None
+        self._hold_pose = None
+        self._frozen_pred = None
+
+    # ------------------------------------------------------------ compensation
+    def compensation_tick(self, now: float, master_q: FloatArray | None, nav_fresh: bool) -> None:
+        if not self.engaged:
+            return
+        self._track_navigation(now, nav_fresh)
+        pred = self.predicted_vehicle()
+        if self._hold_pose is not None:
+            reference = self._hold_pose
+        elif master_q is not None:
+            reference = self.kin.fk(master_q)
+        else:
+            return  # no master: the output task keeps the last target
+        s = self.blend.value(now)
+        if pred is None:
+            s = 0.0
+            goal = reference
+        else:
+            goal = self.compensator.target(pred, reference, s)
+        seed = self._q_seed if self._q_seed is not None else master_q
+        assert seed is not None
+        result = self.kin.solve(goal, seed)
+        self.last_ik = result
+        self.ik_iterations.append(result.iterations)
+        if result.saturated:
+            self.ik_saturated += 1
+        if not result.converged:
+            self.ik_not_converged += 1
+        self._q_seed = result.q
+        v = a = (0.0,) * len(self.limits)
+        if self.params.feedforward and pred is not None and s > 0.0 and self.prediction:
+            v, a = self._feedforward(pred, reference, s, result.q)
+        # The target belongs to the instant its prediction was made for (the
+        # predictor runs on its own timer); the output task extrapolates from there.
+        t_target = now
+        if self.prediction is not None and self._frozen_pred is None:
+            t_target = self.prediction.t - self.predictor.lookahead_s
+        self.target = IkTarget(
+            t_target, tuple(float(x) for x in result.q), v, a, result.saturated, result.converged
+        )
+
+    def _track_navigation(self, now: float, nav_fresh: bool) -> None:
+        if self.nav_ok and not nav_fresh:
+            # Navigation lost: keep the last prediction and fade the correction out.
+            self.nav_ok = False
+            self._frozen_pred = self.predicted_vehicle()
+            self.blend.fade_to(0.0, now, self.params.fade_s)
+        elif not self.nav_ok and nav_fresh and self.prediction is not None:
+            self.nav_ok = True
+            pred = pose6_to_se3(self.prediction.pose)
+            s = self.blend.value(now)
+            if s <= 0.0 or self._frozen_pred is None:
+                self.compensator.latch(pred)  # zero offset now, fade back in
+                self.blend.set(0.0)
+            else:
+                # Fade-out incomplete: latch so the new correction equals the one in
+                # use (C_new(pred) == C_old^s), then fade from there.
+                current = self.compensator.target(self._frozen_pred, pin.SE3.Identity(), s)
+                vMa = self.compensator.vehicleMarm
+                self.compensator.latch(pred * vMa * current * vMa.inverse())
+                self.blend.set(1.0)
+            self._frozen_pred = None
+            self.blend.fade_to(1.0, now, self.params.fade_s)
+
+    def _feedforward(
+        self, pred: pin.SE3, reference: pin.SE3, s: float, q: FloatArray
+    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        assert self.prediction is not None
+        twist = self.compensator.target_twist(pred, self.prediction.velocity, reference, s)
+        # The twist is linear in the vehicle rate (for a constant master pose), so the
+        # same map applied to the predicted acceleration gives the target's
+        # acceleration up to the (small) quadratic terms.
+        accel = self.compensator.target_twist(pred, self.prediction.accel, reference, s)
+        J = self.kin.jacobian(q)
+        lam2 = self.params.feedforward_damping**2
+        JJt = J @ J.T + lam2 * np.eye(6)
+        qd = J.T @ np.linalg.solve(JJt, np.column_stack((twist, accel)))
+        return tuple(float(x) for x in qd[:, 0]), tuple(float(x) for x in qd[:, 1])
+
+    # ------------------------------------------------------------------ output
+    def output_tick(self, now: float) -> TrajectoryStep:
+        """One command-rate step towards the latest target (or a planned stop)."""
+        tgt = self.target
+        if tgt is None:
+            step = self.trajectory.step_stop()
+        else:
+            h = max(0.0, now - tgt.t)
+            q = [
+                qi + vi * h + 0.5 * ai * h * h
+                for qi, vi, ai in zip(tgt.q, tgt.v, tgt.a, strict=True)
+            ]
+            v = [vi + ai * h for vi, ai in zip(tgt.v, tgt.a, strict=True)]
+            step = self.trajectory.step(q, v, tgt.a)
+        if not step.ok:
+            self.trajectory_errors += 1
+        self.last_step = step
+        return step
+
+    def track(self, q: FloatArray) -> TrajectoryStep:
+        """One step towards a joint target at rest (compensated -> bypass return)."""
+        step = self.trajectory.step(list(q))
+        if not step.ok:
+            self.trajectory_errors += 1
+        self.last_step = step
+        return step
+
+    def reset_output(self, q: FloatArray, v: FloatArray) -> None:
+        self.trajectory.reset(list(q), list(v))
+
+    # ------------------------------------------------------------------ status
+    def snapshot(self, now: float) -> dict[str, Any]:
+        rms = self.scorer.rms()
+        stats = self.predictor.stats
+        ik = self.last_ik
+        return {
+            "name": self.predictor.name,
+            "ready": self.predictor.ready,
+            "lookahead_s": self.predictor.lookahead_s,
+            "residual_rms": [None if math.isnan(x) else round(x, 5) for x in rms],
+            "residual_count": list(self.scorer.count()),
+            "accepted": stats.accepted,
+            "rejected_outlier": stats.rejected_outlier,
+            "rejected_out_of_order": stats.rejected_out_of_order,
+            "rejected": stats.rejected,
+            "nav_dropped": self.nav_dropped,
+            "blend": round(self.blend.value(now), 4),
+            "engaged": self.engaged,
+            "ik": {
+                "iterations_median": _median(self.ik_iterations),
+                "iterations_max": max(self.ik_iterations, default=0),
+                "saturated": self.ik_saturated,
+                "not_converged": self.ik_not_converged,
+                "last_position_error_m": None if ik is None else round(ik.position_error_m, 6),
+            },
+            "trajectory_errors": self.trajectory_errors,
+        }
+
+
+def _median(xs: collections.deque[int]) -> float:
+    if not xs:
+        return 0.0
+    s = sorted(xs)
+    return float(s[len(s) // 2])
+
+
+__all__ = ["Blend", "CompensationParams", "Controller", "IkTarget", "PaperParams"]
