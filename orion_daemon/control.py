@@ -264,10 +264,14 @@ class ControlServer:
         server.close()
         for client in list(self._clients.values()):
             client.close(abort=True)
+        # Aborted transports end each session's read at once; cancel only a
+        # straggler (asyncio logs a cancelled connection task as an error).
         handlers = [t for t in self._handlers if t is not asyncio.current_task()]
-        for task in handlers:
-            task.cancel()
-        await asyncio.gather(*handlers, return_exceptions=True)
+        if handlers:
+            _, pending = await asyncio.wait(handlers, timeout=1.0)
+            for task in pending:
+                task.cancel()
+            await asyncio.gather(*pending, return_exceptions=True)
         await server.wait_closed()
         self._unlink()
         self.log.info("control_closed", path=str(self.path))
