@@ -1,0 +1,294 @@
+"""In-process co-simulation: the daemon and the simulator on one virtual bus, in virtual time.
+
+:func:`run_cosim` builds one :class:`~orion_daemon.clock.VirtualClock`, a
+daemon (``daemon_factory``; :class:`~orion_daemon.daemon.Daemon` by default)
+and a :class:`~orion_daemon.sim.can_sim.CanSimulator` on the same python-can
+virtual channels (named uniquely per run, so concurrent or successive runs
+never hear each other), registers both edges' pumps with the clock and runs
+both under one asyncio loop for the scenario's duration. Everything is
+deterministic for a seed: nothing depends on the machine's speed, so two runs
+give identical logs.
+
+Compensation is engaged by calling ``daemon.request_mode(Mode.COMPENSATED)``
+at the time the scenario's operator flips the "compensate" switch (or at
+``engage_at_s``), for every controller but ``"uncompensated"``. The daemon may
+refuse (a build without compensated mode does); the refusal is recorded in
+:attr:`CosimResult.engage` and the run carries on.
+
+:func:`tip_deviation` scores a run: the tool tip's world-frame displacement
+from where it was when compensation engaged (see
+:class:`~orion_daemon.sim.can_sim.TipDeviation`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import itertools
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from orion_daemon.clock import Clock, VirtualClock
+from orion_daemon.config import BusConfig, Config
+from orion_daemon.daemon import Daemon
+from orion_daemon.modes import Mode
+from orion_daemon.sim.can_sim import CanSimulator, SimLog, TipDeviation, engage_time
+from orion_daemon.sim.plant import PlantParams, load_plant_params
+from orion_daemon.sim.scenario import Scenario, build_master
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_PLANT = REPO / "hwconfig" / "sim_plant.yaml"
+
+ControllerName = Literal["uncompensated", "paper", "ours"]
+#: Turns the hardware configuration into the one a controller variant runs with.
+ConfigOverride = Callable[[Config], Config]
+Controller = ControllerName | ConfigOverride
+DaemonFactory = Callable[[Config, Clock, Mapping[str, BusConfig]], Daemon]
+
+
+def _unchanged(cfg: Config) -> Config:
+    return cfg
+
+
+#: Config override per named controller; ``None``: the run never engages compensation.
+#: "paper" (the seed paper's predictor) and "ours" will select their variant through
+#: the compensation section of the config once it exists; until then both run the
+#: configuration unchanged.
+CONTROLLERS: dict[str, ConfigOverride | None] = {
+    "uncompensated": None,
+    "paper": _unchanged,
+    "ours": _unchanged,
+}
+
+
+def default_daemon(cfg: Config, clock: Clock, buses: Mapping[str, BusConfig]) -> Daemon:
+    return Daemon(cfg, clock, buses=buses)
+
+
+_run_ids = itertools.count()
+
+
+def unique_virtual_buses(cfg: Config, prefix: str | None = None) -> dict[str, BusConfig]:
+    """Every configured bus on its own virtual channel, named uniquely in this process."""
+    tag = prefix or f"cosim{os.getpid()}-{next(_run_ids)}"
+    return {
+        name: dataclasses.replace(b, interface="virtual", channel=f"{tag}-{name}")
+        for name, b in cfg.can.buses.items()
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class EngageOutcome:
+    """The compensation request and the daemon's answer."""
+
+    t_s: float
+    ok: bool
+    mode: str
+    message: str
+
+
+@dataclass(frozen=True)
+class CosimResult:
+    scenario: str
+    controller: str
+    seed: int
+    duration_s: float
+    #: When compensation was (or, uncompensated, would have been) engaged; None: never.
+    t_engage_s: float | None
+    #: The request and the daemon's answer (None: not requested).
+    engage: EngageOutcome | None
+    log: SimLog
+    daemon_snapshot: dict[str, Any]
+    sim_stats: dict[str, Any]
+    #: Real seconds the run took (not deterministic; everything else is).
+    wall_time_s: float
+
+    def deviation(self, t_from: float | None = None) -> TipDeviation:
+        """:func:`tip_deviation` from ``t_from`` (default: the engage time, else 0)."""
+        if t_from is None:
+            t_from = self.t_engage_s if self.t_engage_s is not None else 0.0
+        return tip_deviation(self.log, t_from)
+
+    def summary(self) -> dict[str, Any]:
+        """Plain data for printing or JSON (no arrays)."""
+        return {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "seed": self.seed,
+            "duration_s": self.duration_s,
+            "t_engage_s": self.t_engage_s,
+            "engage": None if self.engage is None else dataclasses.asdict(self.engage),
+            "deviation": self.deviation().as_dict(),
+            "sim": self.sim_stats,
+            "daemon": {
+                k: self.daemon_snapshot.get(k)
+                for k in ("mode", "faults", "rejected", "frames", "clamped")
+            },
+            "wall_time_s": round(self.wall_time_s, 3),
+        }
+
+
+def tip_deviation(log: SimLog, t_from: float, t_to: float | None = None) -> TipDeviation:
+    """The tip's world displacement from its position at ``t_from``; RMS and max per axis, cm.
+
+    The reference is the first logged sample at or after ``t_from``; every sample
+    in ``[t_from, t_to]`` counts. See :class:`~orion_daemon.sim.can_sim.TipDeviation`.
+    """
+    t_end = math.inf if t_to is None else t_to
+    sel = (log.t >= t_from) & (log.t <= t_end)
+    if not np.any(sel):
+        raise ValueError(
+            f"no logged sample in [{t_from}, {t_end}] s (log ends at "
+            f"{log.t[-1] if len(log.t) else 'no samples'})"
+        )
+    tips = log.tool_pos[sel]
+    d = (tips - tips[0]) * 100.0
+    norm = np.linalg.norm(d, axis=1)
+    rms = np.sqrt(np.mean(d * d, axis=0))
+    mx = np.max(np.abs(d), axis=0)
+    return TipDeviation(
+        t_from=t_from,
+        t_to=float(log.t[sel][-1]),
+        samples=int(np.count_nonzero(sel)),
+        rms_cm=(float(rms[0]), float(rms[1]), float(rms[2])),
+        max_cm=(float(mx[0]), float(mx[1]), float(mx[2])),
+        rms_norm_cm=float(np.sqrt(np.mean(norm * norm))),
+        max_norm_cm=float(np.max(norm)),
+    )
+
+
+def _controller(controller: Controller) -> tuple[str, ConfigOverride | None]:
+    if isinstance(controller, str):
+        if controller not in CONTROLLERS:
+            raise ValueError(
+                f"controller: got {controller!r}, expected one of {', '.join(CONTROLLERS)} "
+                "or a config override"
+            )
+        return controller, CONTROLLERS[controller]
+    return getattr(controller, "__name__", "custom"), controller
+
+
+async def run_cosim_async(
+    cfg: Config,
+    scenario: Scenario,
+    *,
+    controller: Controller = "uncompensated",
+    duration_s: float | None = None,
+    seed: int | None = None,
+    engage_at_s: float | None = None,
+    plant_params: PlantParams | None = None,
+    daemon_factory: DaemonFactory = default_daemon,
+    channel_prefix: str | None = None,
+) -> CosimResult:
+    """:func:`run_cosim` on the running event loop."""
+    wall0 = time.perf_counter()
+    name, override = _controller(controller)
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    if not duration > 0:
+        raise ValueError(f"duration_s must be > 0, got {duration}")
+    if duration > scenario.duration_s:
+        # the drift vehicle is generated for the scenario's duration: make it long enough
+        scenario = dataclasses.replace(scenario, duration_s=duration)
+    run_seed = scenario.seed if seed is None else seed
+    if override is not None:
+        cfg = override(cfg)
+    t_engage = (
+        engage_at_s if engage_at_s is not None else engage_time(build_master(scenario), duration)
+    )
+    if t_engage is not None and not 0.0 <= t_engage <= duration:
+        raise ValueError(f"engage_at_s must lie in [0, {duration}] s, got {t_engage}")
+    plant = plant_params if plant_params is not None else load_plant_params(DEFAULT_PLANT)
+
+    clock = VirtualClock()
+    buses = unique_virtual_buses(cfg, channel_prefix)
+    daemon = daemon_factory(cfg, clock, buses)
+    sim = CanSimulator(cfg, scenario, plant, clock, buses, run_seed)
+    engage: list[EngageOutcome] = []
+    stop = asyncio.Event()
+    daemon.open()
+    try:
+        sim.open()
+    except BaseException:
+        daemon.edge.close()
+        raise
+    clock.add_pump(daemon.edge.pump)
+    clock.add_pump(sim.edge.pump)
+
+    async def engage_task(t: float) -> None:
+        await clock.sleep_until(t)
+        res = daemon.request_mode(Mode.COMPENSATED)
+        engage.append(EngageOutcome(clock.now(), res.ok, res.mode.name.lower(), res.message))
+
+    runners = [
+        asyncio.create_task(daemon.run(stop, receive=False), name="daemon"),
+        asyncio.create_task(sim.run(stop, receive=False), name="sim"),
+    ]
+    engager = None
+    if override is not None and t_engage is not None:
+        engager = asyncio.create_task(engage_task(t_engage), name="engage")
+    try:
+        await clock.run_until(duration)
+        snapshot = daemon.snapshot()
+    finally:
+        stop.set()
+        if engager is not None and not engager.done():
+            engager.cancel()
+        await clock.settle()
+        # a runner that failed re-raises here; both end on the stop event
+        await asyncio.gather(*runners)
+        if engager is not None and not engager.cancelled():
+            engager.result()
+    return CosimResult(
+        scenario=scenario.name,
+        controller=name,
+        seed=run_seed,
+        duration_s=duration,
+        t_engage_s=t_engage,
+        engage=engage[0] if engage else None,
+        log=sim.sim_log(),
+        daemon_snapshot=snapshot,
+        sim_stats=sim.stats(),
+        wall_time_s=time.perf_counter() - wall0,
+    )
+
+
+def run_cosim(
+    cfg: Config,
+    scenario: Scenario,
+    *,
+    controller: Controller = "uncompensated",
+    duration_s: float | None = None,
+    seed: int | None = None,
+    engage_at_s: float | None = None,
+    plant_params: PlantParams | None = None,
+    daemon_factory: DaemonFactory = default_daemon,
+    channel_prefix: str | None = None,
+) -> CosimResult:
+    """Run the daemon against the simulator for ``duration_s`` of virtual time.
+
+    ``controller``: ``"uncompensated"`` (never engages), ``"paper"``, ``"ours"``
+    (see :data:`CONTROLLERS`) or a config override, which engages.
+    ``duration_s`` defaults to the scenario's, ``seed`` to the scenario's seed,
+    ``engage_at_s`` to the scenario operator's first "compensate" switch,
+    ``plant_params`` to ``hwconfig/sim_plant.yaml``.
+    """
+    return asyncio.run(
+        run_cosim_async(
+            cfg,
+            scenario,
+            controller=controller,
+            duration_s=duration_s,
+            seed=seed,
+            engage_at_s=engage_at_s,
+            plant_params=plant_params,
+            daemon_factory=daemon_factory,
+            channel_prefix=channel_prefix,
+        )
+    )
