@@ -124,6 +124,13 @@ def max_stoppable_speed(distance: float, a_max: float, j_max: float, dt: float) 
     return lo
 
 
+def _worst_stop_reach(vmax: float, amax: float, jmax: float, dt: float) -> float:
+    """Upper bound of the drift-then-stop distance of any in-limit target state."""
+    v_peak = vmax + amax * dt + amax * amax / (2.0 * jmax)
+    drift = vmax * dt + amax * dt * dt / 2.0
+    return drift + v_peak * amax / jmax + stopping_distance(v_peak, amax, jmax)
+
+
 class JointTrajectory:
     """Online jerk-limited trajectory at a fixed tick ``dt``; no clock reads.
 
@@ -147,6 +154,18 @@ class JointTrajectory:
         self._amax = [lim.acceleration for lim in limits]
         self._jmax = [lim.jerk for lim in limits]
         self._zeros = [0.0] * n
+        # Beyond this distance from both limits no target motion within the
+        # limits needs the (per-tick, pure-Python) stoppability checks.
+        self._far = [
+            _worst_stop_reach(lim.velocity, lim.acceleration, lim.jerk, dt) for lim in limits
+        ]
+        # Below this target speed no target acceleration within ±a_max needs cutting.
+        self._v_easy = [
+            lim.velocity
+            - lim.acceleration * dt
+            - lim.acceleration * lim.acceleration / (2.0 * lim.jerk)
+            for lim in limits
+        ]
 
         self._otg = Ruckig(n, dt)
         self._inp = InputParameter(n)
@@ -305,7 +324,7 @@ class JointTrajectory:
         tq = [float(x) for x in target_q]
         tv = self._zeros if target_v is None else [float(x) for x in target_v]
         ta = self._zeros if target_a is None else [float(x) for x in target_a]
-        if not all(math.isfinite(x) for x in (*tq, *tv, *ta)):
+        if not all(map(math.isfinite, (*tq, *tv, *ta))):
             self._reached = None
             return self._brake(ok=False, result=REJECTED_TARGET, clamped=False)
 
@@ -385,8 +404,16 @@ class JointTrajectory:
         state that respects the velocity limit and can still stop inside the
         position limits.
         """
-        dt = self._dt
         vmax, amax, jmax = self._vmax[i], self._amax[i], self._jmax[i]
+        far = self._far[i]
+        if (
+            abs(v) <= self._v_easy[i]
+            and abs(a) <= amax
+            and self._hi[i] - q > far
+            and q - self._lo[i] > far
+        ):
+            return v, a  # the common case: nothing below can cut anything
+        dt = self._dt
         v = min(max(v, -vmax), vmax)
         if a != 0.0:
             a = min(max(a, -amax), amax)
@@ -401,6 +428,8 @@ class JointTrajectory:
             a_cap = min(a_cap, math.sqrt(2.0 * jmax * max(vmax + along, 0.0)))
             if abs(a) > a_cap:
                 a = math.copysign(a_cap, a)
+            if self._hi[i] - q > far and q - self._lo[i] > far:
+                return v, a
             if not self._target_stoppable(i, q, v, a):
                 a = 0.0  # only tracking smoothness is lost; the velocity check follows
         if v != 0.0:
