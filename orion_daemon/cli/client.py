@@ -6,6 +6,7 @@ so the command line can report it in one line.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import socket
@@ -83,26 +84,23 @@ class ControlClient:
         sock.settimeout(self.timeout)
         try:
             sock.connect(str(self.path))
-        except FileNotFoundError:
-            sock.close()
-            raise NotRunning(f"daemon not running (no socket at {self.path})") from None
-        except ConnectionRefusedError:
-            sock.close()
-            raise NotRunning(f"daemon not running (nothing listening on {self.path})") from None
-        except PermissionError:
-            sock.close()
-            raise PermissionDenied(
-                f"permission denied on {self.path} (are you in the orion group?)"
-            ) from None
-        except TimeoutError:
-            sock.close()
-            raise ProtocolFailure(f"timed out connecting to {self.path}") from None
         except OSError as exc:
             sock.close()
-            if exc.errno in (errno.ENOTDIR, errno.ENOTSOCK):
-                raise NotRunning(f"daemon not running (no socket at {self.path})") from None
-            raise ProtocolFailure(f"cannot connect to {self.path}: {exc.strerror}") from None
+            raise self._connect_error(exc) from exc
         self._sock = sock
+
+    def _connect_error(self, exc: OSError) -> CliError:
+        if isinstance(exc, FileNotFoundError) or exc.errno == errno.ENOTDIR:
+            return NotRunning(f"daemon not running (no socket at {self.path})")
+        if isinstance(exc, ConnectionRefusedError):
+            return NotRunning(f"daemon not running (nothing listening on {self.path})")
+        if isinstance(exc, PermissionError):
+            return PermissionDenied(
+                f"permission denied on {self.path} (are you in the orion group?)"
+            )
+        if isinstance(exc, TimeoutError):
+            return ProtocolFailure(f"timed out connecting to {self.path}")
+        return ProtocolFailure(f"cannot connect to {self.path}: {exc.strerror}")
 
     def close(self) -> None:
         if self._sock is not None:
@@ -128,7 +126,10 @@ class ControlClient:
         except TimeoutError:
             raise ProtocolFailure(f"timed out sending to {self.path}") from None
         except OSError as exc:
-            raise ProtocolFailure(f"connection to {self.path} lost: {exc.strerror}") from None
+            # The daemon may have said why before closing (busy): report that.
+            with contextlib.suppress(ProtocolFailure):
+                self._result(self.read_message(), req_id)
+            raise ProtocolFailure(f"connection to {self.path} lost: {exc.strerror}") from exc
         return req_id
 
     def telemetry(self, rate_hz: float) -> Iterator[dict[str, Any]]:

@@ -23,6 +23,7 @@ from orion_daemon.cli import (
 )
 
 PROG = "orionctl"
+EXIT_INTERRUPTED = 130  # the shell's convention for a SIGINT
 
 
 def parser_class(out: TextIO, err: TextIO) -> type[argparse.ArgumentParser]:
@@ -112,6 +113,8 @@ def main(
             traceback.print_exc(file=err)
         err.write(f"{PROG}: error: {exc.message}\n")
         return exc.exit_code
+    except KeyboardInterrupt:  # Ctrl-C outside a live view: no traceback
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # `orionctl status | head`: the reader left, nothing to say
         return EXIT_OK
     return code
