@@ -287,7 +287,8 @@ class Daemon:
         step = self.controller.track(master)
         self._send_step(step)
         err = max(abs(a - b) for a, b in zip(step.q, master, strict=True))
-        if err < self.cfg.compensation.return_tolerance_rad and self.controller.trajectory.at_rest:
+        still = max(abs(v) for v in step.v) < 1e-4
+        if err < self.controller.params.return_tolerance_rad and still:
             self.returning = False
             self.log.info("bypass_passthrough", joint_error_rad=round(err, 5))
 

@@ -6,6 +6,7 @@ import itertools
 import weakref
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -17,7 +18,7 @@ _open_buses: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
 _original_init = can.BusABC.__init__
 
 
-def _tracking_init(self: can.BusABC, *args: object, **kwargs: object) -> None:
+def _tracking_init(self: can.BusABC, *args: Any, **kwargs: Any) -> None:
     _original_init(self, *args, **kwargs)
     _open_buses.add(self)
 

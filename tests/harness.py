@@ -42,7 +42,9 @@ class Peer:
         }
         self.counters: dict[str, int] = {}
 
-    def send(self, bus: str, role: str, values: Sequence[float], counter: int | None = None) -> None:
+    def send(
+        self, bus: str, role: str, values: Sequence[float], counter: int | None = None
+    ) -> None:
         if counter is None:
             counter = self.counters.get(role, 0)
             self.counters[role] = (counter + 1) % 16
@@ -50,8 +52,14 @@ class Peer:
         self.send_raw(bus, frame_id, data)
 
     def send_raw(self, bus: str, frame_id: int, data: bytes, **kw: Any) -> None:
-        self.buses[bus].send(can.Message(arbitration_id=frame_id, data=data,
-                                         is_extended_id=kw.pop("is_extended_id", False), **kw))
+        self.buses[bus].send(
+            can.Message(
+                arbitration_id=frame_id,
+                data=data,
+                is_extended_id=kw.pop("is_extended_id", False),
+                **kw,
+            )
+        )
 
     def drain(self, bus: str) -> list[can.Message]:
         out = []
@@ -64,7 +72,7 @@ class Peer:
         for m in self.drain(bus):
             r = self.codec.decode(m.arbitration_id, m.data, 0.0)
             assert not hasattr(r, "reason"), f"daemon sent an undecodable frame: {r}"
-            recs.append(r)  # type: ignore[arg-type]
+            recs.append(r)
         return recs
 
     def close(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,13 @@ def test_crc8_check_value() -> None:
     assert crc8(0x100, b"\x00" * 7) != crc8(0x101, b"\x00" * 7)
 
 
+def _scaled(factor: float) -> Callable[[int], float]:
+    def scale(n: int) -> float:
+        return n * factor
+
+    return scale
+
+
 def _values(role: str) -> st.SearchStrategy[list[float]]:
     spec = CODEC.specs[role]
     parts = []
@@ -40,7 +48,7 @@ def _values(role: str) -> st.SearchStrategy[list[float]]:
         step = float(s.scale)
         # Integer multiples of the signal step inside its range: exactly representable.
         n_lo, n_hi = math.ceil(lo / step - 1e-9), math.floor(hi / step + 1e-9)
-        parts.append(st.integers(n_lo, n_hi).map(lambda n, step=step, k=k: n * step * k))
+        parts.append(st.integers(n_lo, n_hi).map(_scaled(step * k)))
     return st.tuples(*parts).map(list)
 
 
@@ -96,7 +104,8 @@ def test_resolution_meets_the_frame_spec() -> None:
         spec = CODEC.specs[role]
         for sig, (lo, hi) in zip(spec.signals, spec.ranges, strict=True):
             assert spec.message.get_signal_by_name(sig).scale <= 0.001
-            assert lo <= -10_000 and hi >= 10_000
+            assert lo <= -10_000
+            assert hi >= 10_000
     for sig in CODEC.specs["nav_attitude"].signals:
         assert CODEC.specs["nav_attitude"].message.get_signal_by_name(sig).scale <= 0.01
 

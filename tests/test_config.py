@@ -103,7 +103,7 @@ def test_dbc_lacks_a_frame(hw: Path) -> None:
     text = dbc.read_text()
     start = text.index("BO_ 513 NAV_POS_Z")
     end = text.index("BO_ 514")
-    dbc.write_text(re.sub(r'.*\b513\b.*\n', "", text[:start] + text[end:]))
+    dbc.write_text(re.sub(r".*\b513\b.*\n", "", text[:start] + text[end:]))
     expect_error(hw, str(dbc), "frames.nav_pos_z", "'NAV_POS_Z'", "a message defined in the DBC")
 
 
@@ -143,7 +143,10 @@ def test_invalid_yaml(hw: Path) -> None:
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "orion_daemon.main", *args],
-        capture_output=True, text=True, timeout=60, check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import can
 import pytest
@@ -22,7 +24,7 @@ def commands(h: Harness) -> list[CommandHalf | CommandAux]:
     return [r for r in h.peer.decode_all("arm") if isinstance(r, CommandHalf | CommandAux)]
 
 
-def split(records: list[object]) -> tuple[list[CommandHalf], list[StatusRecord]]:
+def split(records: Sequence[object]) -> tuple[list[CommandHalf], list[StatusRecord]]:
     cmds = [r for r in records if isinstance(r, CommandHalf)]
     stats = [r for r in records if isinstance(r, StatusRecord)]
     return cmds, stats
@@ -44,7 +46,7 @@ async def test_master_frame_becomes_command_frame_at_once(channel_prefix: str) -
 
 async def test_command_counter_counts_per_frame_and_wraps(channel_prefix: str) -> None:
     async with Harness(load_test_config(), channel_prefix) as h:
-        seen = []
+        seen: list[int] = []
         for i in range(20):
             h.peer.send("arm", "master_b", [0.01 * i, 0.2, 0.3])
             await h.clock.settle()
@@ -65,7 +67,8 @@ async def test_bypass_clamps_to_position_limits_and_counts(channel_prefix: str) 
         assert h.daemon.clamp_count[0] == 1
         await h.advance(0.1)
         _, beats = split(h.peer.decode_all("arm"))
-        assert beats and beats[-1].faults & Status.LIMIT_CLAMPED
+        assert beats
+        assert beats[-1].faults & Status.LIMIT_CLAMPED
 
 
 async def test_heartbeat_rate_counter_and_ages(channel_prefix: str) -> None:
@@ -106,7 +109,8 @@ async def test_stale_master_holds_last_position(channel_prefix: str) -> None:
             want = (0.2, 0.5, -0.5) if c.first_joint == 0 else (0.1, 0.3, 1.0)
             assert c.q == pytest.approx(want, abs=Q_STEP)
         jaws = [r for r in records if isinstance(r, CommandAux)]
-        assert jaws and all(j.jaw == pytest.approx(0.05, abs=1e-4) for j in jaws)
+        assert jaws
+        assert all(j.jaw == pytest.approx(0.05, abs=1e-4) for j in jaws)
         assert beats[-1].faults & Status.MASTER_STALE
         assert h.daemon.snapshot()["faults"].count("MASTER_STALE") == 1
 
@@ -120,7 +124,8 @@ def _reject_cases(h: Harness) -> list[tuple[str, can.Message]]:
     oor = bytearray(good)
     oor[0:2] = (32000).to_bytes(2, "little", signed=True)
     oor[7] = crc8(fid, oor[:7])
-    def std(**kw: object) -> can.Message:
+
+    def std(**kw: Any) -> can.Message:
         return can.Message(is_extended_id=False, **kw)  # python-can defaults to extended IDs
 
     return [
@@ -143,15 +148,21 @@ async def test_every_rejection_reason_is_counted_and_nothing_passes(channel_pref
             assert h.daemon.edge.stats.rejected[reason] == before + 1, reason
             assert split(h.peer.decode_all("arm"))[0] == [], f"{reason} frame was passed on"
         # Counter supervision: 0 accepted, 0 again is a repeat, 2 is a skip.
-        for counter, reason in ((0, None), (0, "counter_repeat"), (2, "counter_skip"), (3, None)):
+        cases: list[tuple[int, str | None]] = [
+            (0, None),
+            (0, "counter_repeat"),
+            (2, "counter_skip"),
+            (3, None),
+        ]
+        for counter, expected in cases:
             h.peer.send("arm", "master_b", [0.1, 0.1, 0.1], counter=counter)
             await h.clock.settle()
             cmds, _ = split(h.peer.decode_all("arm"))
-            if reason is None:
+            if expected is None:
                 assert len(cmds) == 1
             else:
                 assert cmds == []
-                assert h.daemon.edge.stats.rejected[reason] == 1
+                assert h.daemon.edge.stats.rejected[expected] == 1
         await h.advance(0.1)
         _, beats = split(h.peer.decode_all("arm"))
         assert beats[-1].faults & Status.INPUT_REJECTED
@@ -192,10 +203,11 @@ async def test_notifier_path_in_real_time(channel_prefix: str) -> None:
     daemon = Daemon(cfg, MonotonicClock(), buses=buses)
     peer = Peer(daemon.codec, buses)
     stop = asyncio.Event()
+    daemon.open()
     task = asyncio.create_task(daemon.run(stop))
     try:
-        while not daemon.started:
-            await asyncio.sleep(0)
+        await asyncio.sleep(0)  # let run() reach its first await: the Notifier is running
+        assert daemon.started
         peer.send("arm", "master_a", [0.05, 0.6, -0.6])
 
         def wait_command() -> can.Message | None:

@@ -15,7 +15,9 @@ import pytest
 HW = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.yaml"
 
 
-def read_until(proc: subprocess.Popen[str], event: str, timeout: float = 30.0) -> list[dict[str, object]]:
+def read_until(
+    proc: subprocess.Popen[str], event: str, timeout: float = 30.0
+) -> list[dict[str, object]]:
     """Read JSON log lines from stderr until one has ``event``; fail after ``timeout``."""
     assert proc.stderr is not None
     sel = selectors.DefaultSelector()
@@ -39,7 +41,10 @@ def read_until(proc: subprocess.Popen[str], event: str, timeout: float = 30.0) -
 def test_signal_stops_cleanly(sig: signal.Signals) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "orion_daemon.main", "--config", str(HW), "--virtual"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         started = read_until(proc, "daemon_started")
@@ -53,6 +58,7 @@ def test_signal_stops_cleanly(sig: signal.Signals) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        assert proc.stdout is not None and proc.stderr is not None
+        assert proc.stdout is not None
+        assert proc.stderr is not None
         proc.stdout.close()
         proc.stderr.close()

@@ -58,7 +58,8 @@ async def bench_bypass(frames: int) -> list[float]:
             samples.append(time.perf_counter() - t0)
             assert handled == 1
             out = peer.recv(0)
-            assert out is not None and out.arbitration_id in (0x100, 0x101), out
+            assert out is not None
+            assert out.arbitration_id in (0x100, 0x101), out
     finally:
         daemon.edge.close()
         peer.shutdown()
@@ -103,8 +104,11 @@ def main() -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"bypass frame -> command ({len(samples)} frames): "
-              f"p50 {result['bypass_p50_us']} µs, p99 {result['bypass_p99_us']} µs (target p99 < 200)")
+        print(
+            f"bypass frame -> command ({len(samples)} frames): "
+            f"p50 {result['bypass_p50_us']} µs, p99 {result['bypass_p99_us']} µs"
+            " (target p99 < 200)"
+        )
         print(f"codec per frame: decode {result['decode_us']} µs, encode {result['encode_us']} µs")
     return 0
 
