@@ -57,8 +57,10 @@ async def _run(config: Path, duration: float) -> int:
     az_max = cfg.arm.joints[0].max
     master_stops_at = duration * 0.75
     print(f"orion-daemon demo: bypass mode, virtual bus, {duration:g} s of simulated time")
-    print("  master arm sweeps azimuth past its limit, then goes silent at "
-          f"t = {master_stops_at:g} s (the daemon must hold the last position)")
+    print(
+        "  master arm sweeps azimuth past its limit, then goes silent at "
+        f"t = {master_stops_at:g} s (the daemon must hold the last position)"
+    )
     print(f"{'t [s]':>6} {'master az':>10} {'command az':>11} {'clamped':>8} {'sent':>6}  status")
     last_cmd_az = math.nan
     status = "-"
@@ -82,16 +84,20 @@ async def _run(config: Path, duration: float) -> int:
                     status = ",".join(status_names(rec.faults)) or "OK"
             if (k + 1) % round(1.0 / dt) == 0:
                 shown_master = f"{master_az:+.4f}" if t < master_stops_at else "   (none)"
-                print(f"{t + dt:6.1f} {shown_master:>10} {last_cmd_az:+11.4f} "
-                      f"{sum(daemon.clamp_count):8d} {daemon.commands_sent:6d}  {status}")
+                print(
+                    f"{t + dt:6.1f} {shown_master:>10} {last_cmd_az:+11.4f} "
+                    f"{sum(daemon.clamp_count):8d} {daemon.commands_sent:6d}  {status}"
+                )
     finally:
         stop.set()
         await clock.settle()
         await task
         peer.bus.shutdown()
-    print(f"done: {daemon.commands_sent} command frames, "
-          f"{sum(daemon.clamp_count)} clamped at the azimuth limit {az_max:+.4f} rad, "
-          f"{daemon.edge.stats.rejected_total} input frames rejected")
+    print(
+        f"done: {daemon.commands_sent} command frames, "
+        f"{sum(daemon.clamp_count)} clamped at the azimuth limit {az_max:+.4f} rad, "
+        f"{daemon.edge.stats.rejected_total} input frames rejected"
+    )
     return 0
 
 

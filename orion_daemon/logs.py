@@ -8,12 +8,17 @@ from typing import Any, TextIO
 
 import structlog
 
-_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
-           "error": logging.ERROR}
+_LEVELS = {
+    "debug": logging.DEBUG,
+    "info": logging.INFO,
+    "warning": logging.WARNING,
+    "error": logging.ERROR,
+}
 
 
-def configure_logging(level: str = "info", stream: TextIO | None = None,
-                      force_json: bool | None = None) -> None:
+def configure_logging(
+    level: str = "info", stream: TextIO | None = None, force_json: bool | None = None
+) -> None:
     """Configure structlog once for the process.
 
     ``force_json`` overrides the terminal detection (None: JSON unless ``stream``

@@ -29,16 +29,33 @@ def build_parser() -> argparse.ArgumentParser:
         prog="orion-daemon",
         description="Vehicle-motion compensation daemon for the Orion 7P manipulator.",
     )
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
-                   help=f"hardware configuration YAML (default: {DEFAULT_CONFIG})")
-    p.add_argument("--check", action="store_true",
-                   help="validate the config, DBC and URDF, print a summary and exit")
-    p.add_argument("--virtual", action="store_true",
-                   help="map every bus onto python-can's in-process virtual bus")
-    p.add_argument("--demo", action="store_true",
-                   help="run against the built-in simulator on the virtual bus and print results")
-    p.add_argument("--duration", type=float, default=None,
-                   help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=DEFAULT_CONFIG,
+        help=f"hardware configuration YAML (default: {DEFAULT_CONFIG})",
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="validate the config, DBC and URDF, print a summary and exit",
+    )
+    p.add_argument(
+        "--virtual",
+        action="store_true",
+        help="map every bus onto python-can's in-process virtual bus",
+    )
+    p.add_argument(
+        "--demo",
+        action="store_true",
+        help="run against the built-in simulator on the virtual bus and print results",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many seconds (default: run until SIGINT/SIGTERM)",
+    )
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
     p.add_argument("--version", action="version", version=f"orion-daemon {__version__}")
     return p
