@@ -424,3 +424,110 @@ def test_network_file_uses_only_keys_networkd_knows(path: Path) -> None:
     used = {f"{s}.{k}".encode() for s in cp.sections() for k in cp[s]}
     assert used, path
     assert used <= known, used - known
+
+
+# -- install / uninstall scripts ---------------------------------------------------
+
+INSTALL = REPO / "tools" / "install-service.sh"
+UNINSTALL = REPO / "tools" / "uninstall-service.sh"
+
+
+def _plan(script: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], list[str]]:
+    """Run a script with --dry-run; return the result and its planned commands."""
+    r = subprocess.run(
+        ["bash", os.fspath(script), "--dry-run", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    commands = [line[2:] for line in r.stdout.splitlines() if line.startswith("+ ")]
+    return r, commands
+
+
+@pytest.mark.parametrize("script", [INSTALL, UNINSTALL], ids=lambda p: p.name)
+def test_script_parses(script: Path) -> None:
+    r = subprocess.run(
+        ["bash", "-n", os.fspath(script)], capture_output=True, text=True, check=False
+    )
+    assert r.returncode == 0, r.stderr
+    assert script.read_text().splitlines()[0] == "#!/usr/bin/env bash"
+    assert "set -euo pipefail" in script.read_text()
+    assert os.access(script, os.X_OK)
+
+
+@pytest.mark.skipif(shutil.which("shellcheck") is None, reason="shellcheck not installed")
+@pytest.mark.parametrize("script", [INSTALL, UNINSTALL], ids=lambda p: p.name)
+def test_script_passes_shellcheck(script: Path) -> None:
+    r = subprocess.run(
+        ["shellcheck", os.fspath(script)], capture_output=True, text=True, check=False
+    )
+    assert r.returncode == 0, r.stdout
+
+
+def test_install_plan_puts_the_files_where_the_unit_expects_them() -> None:
+    r, plan = _plan(INSTALL, "--python", sys.executable, "--source", os.fspath(REPO))
+    assert r.returncode == 0, r.stderr
+    exec_start = unit_value("ExecStart").split()
+    venv_python = Path(exec_start[0]).with_name("python")
+    assert f"{venv_python} -m pip install --disable-pip-version-check --upgrade {REPO}" in plan
+    # The installed config is checked with exactly the unit's command line.
+    check = ["runuser", "-u", "orion", "--", exec_start[0], "--check", *exec_start[1:]]
+    assert " ".join(check) in plan
+    assert (
+        f"install -m 0644 -o root -g root {REPO}/systemd/orion-daemon.service "
+        "/etc/systemd/system/orion-daemon.service"
+    ) in plan
+    config_dir = Path("/etc") / unit_value("ConfigurationDirectory")
+    if not (config_dir / daemon_main.DEFAULT_CONFIG.name).exists():
+        assert (
+            f"install -m 0640 -o root -g orion {REPO}/hwconfig/{daemon_main.DEFAULT_CONFIG.name} "
+            f"{config_dir / daemon_main.DEFAULT_CONFIG.name}"
+        ) in plan
+    assert plan[-3:] == [
+        "systemctl daemon-reload",
+        "systemctl enable orion-daemon.service",
+        "systemctl restart orion-daemon.service",
+    ]
+    assert not any("network" in c for c in plan)
+
+
+def test_install_plan_options() -> None:
+    r, plan = _plan(INSTALL, "--python", sys.executable, "--networkd", "--no-start")
+    assert r.returncode == 0, r.stderr
+    for name in ("80-orion-can0.network", "80-orion-can1.network"):
+        assert (
+            f"install -m 0644 -o root -g root {REPO}/systemd/{name} /etc/systemd/network/{name}"
+            in plan
+        )
+    assert "systemctl enable systemd-networkd.service" in plan
+    assert "systemctl restart orion-daemon.service" not in plan
+    assert "systemctl enable orion-daemon.service" in plan
+
+
+def test_a_dry_run_changes_nothing() -> None:
+    if Path("/opt/orion-daemon").exists():
+        pytest.skip("/opt/orion-daemon exists on this machine")
+    r, plan = _plan(INSTALL, "--python", sys.executable)
+    assert r.returncode == 0, r.stderr
+    assert any(c.startswith("install -d -m 0755 -o root -g root /opt/orion-daemon") for c in plan)
+    assert not Path("/opt/orion-daemon").exists()
+
+
+def test_install_rejects_an_unknown_option() -> None:
+    r, plan = _plan(INSTALL, "--python", sys.executable, "--frobnicate")
+    assert r.returncode != 0
+    assert "unknown option: --frobnicate" in r.stderr
+    assert plan == []
+
+
+@pytest.mark.skipif(shutil.which("systemctl") is None, reason="systemctl not installed")
+def test_uninstall_plan() -> None:
+    r, plan = _plan(UNINSTALL)
+    assert r.returncode == 0, r.stderr
+    assert plan[0] == "systemctl disable --now orion-daemon.service"
+    assert not any("userdel" in c or "/etc/orion-daemon" in c for c in plan)
+    r, plan = _plan(UNINSTALL, "--purge")
+    assert r.returncode == 0, r.stderr
+    if Path("/etc/orion-daemon").exists():
+        assert "rm -rf -- /etc/orion-daemon" in plan
