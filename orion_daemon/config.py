@@ -201,6 +201,15 @@ class ControlConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class OperatorConfig:
+    """What the operator's master-arm switches may do."""
+
+    #: The master's CompRequest switch engages compensation (rising edge) and
+    #: returns to bypass (falling edge). Off: only orionctl changes the mode.
+    comp_switch: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class LoggingConfig:
     level: Literal["debug", "info", "warning", "error"] = "info"
 
@@ -215,6 +224,7 @@ class Config:
     compensation: CompensationParams = field(default_factory=CompensationParams)
     ik: IkParams = field(default_factory=IkParams)
     control: ControlConfig = field(default_factory=ControlConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     #: The file this configuration came from (set by the loader).
     source: Path = Path("<memory>")

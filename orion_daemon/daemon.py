@@ -25,6 +25,7 @@ from orion_daemon.config import BusConfig, Config
 from orion_daemon.controller import Controller
 from orion_daemon.kinematics import ArmKinematics, load_arm_model
 from orion_daemon.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
+from orion_daemon.notify import SystemdNotifier, WatchdogGate
 from orion_daemon.params import ParamRegistry, Tunable
 from orion_daemon.records import (
     ArmFeedbackAux,
@@ -66,6 +67,7 @@ class Daemon:
         *,
         buses: Mapping[str, BusConfig] | None = None,
         log: Any = None,
+        notifier: SystemdNotifier | None = None,
     ) -> None:
         self.cfg = cfg
         self.clock = clock
@@ -144,6 +146,11 @@ class Daemon:
         self._trajectory_errors_at_beat = 0
         self._params = ParamRegistry()
         self._register_params()
+        # systemd: READY once running, STATUS on mode changes, WATCHDOG only from
+        # the command-output task (a stalled control loop stops the pings).
+        self.notifier = notifier if notifier is not None else SystemdNotifier({})
+        self.watchdog = WatchdogGate(self.notifier)
+        self.snapshot_sources: dict[str, Callable[[], dict[str, Any]]] = {}
 
     # ------------------------------------------------------------ inputs
     def age(self, stream: str, now: float | None = None) -> float | None:
@@ -168,7 +175,10 @@ class Daemon:
         elif isinstance(rec, MasterAux):
             self.last_input_t["master"] = rec.t
             self.master_jaw = rec.jaw
+            switched = rec.comp_request != self.master_comp_request
             self.master_comp_request = rec.comp_request
+            if switched and self.cfg.operator.comp_switch:
+                self._on_comp_switch(rec.comp_request)
             self._bypass_jaw(rec.jaw)  # the jaw follows the master in every mode
         elif isinstance(rec, ArmFeedbackHalf):
             self.last_input_t["feedback"] = rec.t
@@ -184,6 +194,12 @@ class Daemon:
 
     def on_nav(self, sample: NavSample) -> None:
         self.controller.nav_in(sample)
+
+    def _on_comp_switch(self, on: bool) -> None:
+        if on and self.mode == Mode.BYPASS:
+            self.request_mode(Mode.COMPENSATED)
+        elif not on and self.mode == Mode.COMPENSATED:
+            self.request_mode(Mode.BYPASS)
 
     def master_vector(self) -> np.ndarray | None:
         """The master arm's joint vector clamped into the limits, or None if incomplete."""
@@ -258,6 +274,7 @@ class Daemon:
         compensation a jerk-limited return onto the master before passthrough.
         Compensated and hold: one ruckig step. Fault: a planned stop, then hold.
         """
+        self.watchdog.kick(now)
         if self.mode == Mode.BYPASS:
             if self.returning:
                 self._return_to_master(now)
@@ -375,6 +392,8 @@ class Daemon:
             "saturated": Status.COMP_SATURATED.name in status_names(int(bits)),
             "returning_to_master": self.returning,
             "predictor": self.controller.snapshot(now),
+            "watchdog_pings": self.watchdog.pings,
+            **{name: source() for name, source in self.snapshot_sources.items()},
             "tasks": {name: t.summary() for name, t in self.timing.items()},
         }
 
@@ -390,6 +409,7 @@ class Daemon:
         self.mode = target
         self.on_mode_change(previous, target)
         self.log.info("mode_changed", previous=previous.name, mode=target.name)
+        self.notifier.status(f"mode {target.name.lower()}")
         return ModeResult(True, self.mode, f"{previous.name.lower()} -> {target.name.lower()}")
 
     def guard(self, target: Mode) -> str | None:
@@ -468,6 +488,7 @@ class Daemon:
         self.fault_reason = reason
         self.on_mode_change(previous, Mode.FAULT)
         self.log.error("fault_latched", reason=reason, previous=previous.name)
+        self.notifier.status(f"mode fault: {reason}")
 
     def reset_fault(self) -> ModeResult:
         if self.mode != Mode.FAULT:
@@ -480,6 +501,7 @@ class Daemon:
         self.fault_reason = None
         self.on_mode_change(Mode.FAULT, Mode.HOLD)
         self.log.info("fault_reset", mode=self.mode.name)
+        self.notifier.status("mode hold")
         return ModeResult(True, self.mode, "fault reset; holding")
 
     # ------------------------------------------------------------ lifecycle
@@ -634,6 +656,8 @@ class Daemon:
         if receive:
             self.edge.start(asyncio.get_running_loop())
         self.started = True
+        # Config valid (we were built from it), every bus open and receiving.
+        self.notifier.ready(f"mode {self.mode.name.lower()}")
         self.log.info(
             "daemon_started",
             mode=self.mode.name,
@@ -659,6 +683,7 @@ class Daemon:
         """Last command holds position, buses closed. Idempotent."""
         if not self.edge.is_open:
             return
+        self.notifier.stopping(f"stopping in mode {self.mode.name.lower()}")
         cmd = self._ensure_command()
         if cmd is not None:
             self.send_full_command(cmd, self.command_jaw)

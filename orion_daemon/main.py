@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
+import gc
 import signal
 import sys
 from pathlib import Path
@@ -56,6 +58,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="stop after this many seconds (default: run until SIGINT/SIGTERM)",
     )
+    p.add_argument(
+        "--socket",
+        type=Path,
+        default=None,
+        help="control socket path (overrides control.socket in the config)",
+    )
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
     p.add_argument("--version", action="version", version=f"orion-daemon {__version__}")
     return p
@@ -89,19 +97,37 @@ def summary(cfg: Config) -> str:
 
 
 async def _serve(cfg: Config, args: argparse.Namespace) -> int:
+    from orion_daemon.control import ControlServer
     from orion_daemon.daemon import Daemon, virtual_buses
+    from orion_daemon.notify import SystemdNotifier
 
     log = structlog.get_logger("orion.daemon")
     buses = virtual_buses(cfg) if args.virtual else None
-    daemon = Daemon(cfg, MonotonicClock(), buses=buses, log=log)
+    clock = MonotonicClock()
+    notifier = SystemdNotifier(log=log.bind(component="notify"))
+    daemon = Daemon(cfg, clock, buses=buses, log=log, notifier=notifier)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, _on_signal, stop, sig, log)
     if args.duration is not None:
         loop.call_later(args.duration, stop.set)
+    control_cfg = cfg.control
+    if args.socket is not None:
+        control_cfg = dataclasses.replace(control_cfg, socket=args.socket)
+    server = ControlServer(daemon, control_cfg, clock, log.bind(component="control"))
+    daemon.snapshot_sources["control"] = server.stats
     daemon.open()
-    await daemon.run(stop)
+    try:
+        await server.start()  # a bad socket path fails start-up here, before READY
+    except BaseException:
+        daemon.edge.close()
+        raise
+    # Collected objects that live for the whole run need no cycle collection;
+    # freezing them keeps the collector's pauses short on the control path.
+    gc.freeze()
+    await daemon.run(stop, services=[server.serve])
+    notifier.close()
     return EXIT_OK
 
 
@@ -131,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
         structlog.get_logger("orion.daemon").error("bus_open_failed", error=str(exc))
         print(f"orion-daemon: error: {exc}", file=sys.stderr)
         return EXIT_BUS
+    except ConfigError as exc:  # e.g. the control socket path is unusable
+        structlog.get_logger("orion.daemon").error("startup_failed", error=str(exc))
+        print(f"orion-daemon: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ tool is commanded; the vehicle's true motion is known to the test.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -259,3 +260,26 @@ async def test_refusals_name_the_reason(channel_prefix: str) -> None:
         assert r.message == "a fault is latched: reset it first"
         assert h.daemon.reset_fault().ok
         assert h.daemon.mode == Mode.HOLD
+
+
+async def test_master_switch_engages_and_releases(channel_prefix: str) -> None:
+    cfg = load_test_config()
+    cfg = dataclasses.replace(cfg, operator=dataclasses.replace(cfg.operator, comp_switch=True))
+    async with Harness(cfg, channel_prefix) as h:
+        run = Run(h, vehicle_6dof)
+        await run.step(1000)
+        h.peer.send("arm", "master_aux", [0.02, 1.0, 1.0])  # CompRequest on
+        await run.step(1)
+        assert h.daemon.mode == Mode.COMPENSATED
+        h.peer.send("arm", "master_aux", [0.02, 0.0, 1.0])
+        await run.step(1)
+        assert h.daemon.mode == Mode.BYPASS
+
+
+async def test_master_switch_ignored_unless_configured(channel_prefix: str) -> None:
+    async with Harness(load_test_config(), channel_prefix) as h:
+        run = Run(h, vehicle_6dof)
+        await run.step(1000)
+        h.peer.send("arm", "master_aux", [0.02, 1.0, 1.0])
+        await run.step(1)
+        assert h.daemon.mode == Mode.BYPASS

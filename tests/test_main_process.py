@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import selectors
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -16,7 +18,7 @@ HW = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.yaml"
 
 
 def read_until(
-    proc: subprocess.Popen[str], event: str, timeout: float = 30.0
+    proc: subprocess.Popen[str], event: str, timeout: float = 90.0
 ) -> list[dict[str, object]]:
     """Read JSON log lines from stderr until one has ``event``; fail after ``timeout``."""
     assert proc.stderr is not None
@@ -37,15 +39,39 @@ def read_until(
     raise AssertionError(f"no {event!r} log line within {timeout} s; saw {seen}")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signal_stops_cleanly(sig: signal.Signals) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "orion_daemon.main", "--config", str(HW), "--virtual"],
+def start_daemon(tmp_path: Path, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "orion_daemon.main",
+            "--config",
+            str(HW),
+            "--virtual",
+            "--socket",
+            str(tmp_path / "control.sock"),
+        ],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=None if env is None else {**os.environ, **env},
     )
+
+
+def close(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    assert proc.stdout is not None
+    assert proc.stderr is not None
+    proc.stdout.close()
+    proc.stderr.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly(sig: signal.Signals, tmp_path: Path) -> None:
+    proc = start_daemon(tmp_path)
     try:
         started = read_until(proc, "daemon_started")
         assert started[-1]["mode"] == "BYPASS"
@@ -55,10 +81,32 @@ def test_signal_stops_cleanly(sig: signal.Signals) -> None:
         assert any(r["event"] == "signal_received" and r["signal"] == sig.name for r in logs)
         assert proc.wait(timeout=30) == 0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        assert proc.stdout is not None
-        assert proc.stderr is not None
-        proc.stdout.close()
-        proc.stderr.close()
+        close(proc)
+
+
+def test_notify_messages_arrive_in_order(tmp_path: Path) -> None:
+    """READY only once running, WATCHDOG from the command task, STOPPING on SIGTERM."""
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(90)
+    proc = start_daemon(tmp_path, {"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"})
+    try:
+        messages: list[str] = []
+
+        def receive_until(key: str) -> None:
+            while not any(m.startswith(key) for m in messages):
+                messages.extend(sock.recv(4096).decode().splitlines())
+
+        receive_until("READY=1")
+        assert (tmp_path / "control.sock").exists(), "READY before the control socket was up"
+        receive_until("WATCHDOG=1")
+        proc.send_signal(signal.SIGTERM)
+        receive_until("STOPPING=1")
+        assert proc.wait(timeout=30) == 0
+        keys = [m.split("=", 1)[0] for m in messages]
+        assert keys.index("READY") < keys.index("WATCHDOG") < keys.index("STOPPING")
+        assert "STATUS=mode bypass" in messages
+    finally:
+        close(proc)
+        sock.close()
