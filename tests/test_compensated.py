@@ -273,7 +273,7 @@ async def test_master_switch_engages_and_releases(channel_prefix: str) -> None:
         assert h.daemon.mode == Mode.COMPENSATED
         h.peer.send("arm", "master_aux", [0.02, 0.0, 1.0])
         await run.step(1)
-        assert h.daemon.mode == Mode.BYPASS
+        assert h.daemon.snapshot()["mode"] == "bypass"
 
 
 async def test_master_switch_ignored_unless_configured(channel_prefix: str) -> None:
