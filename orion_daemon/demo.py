@@ -1,109 +1,101 @@
 """``orion-daemon --demo``: the daemon at work with no CAN hardware.
 
 Runs the real daemon in-process on python-can's virtual bus, under a virtual
-clock, against a built-in master arm (a slow sweep that runs past the azimuth
-limit, then stops) and an arm that reports back what it is commanded. It prints
-what goes in and what comes out, once per second of simulated time.
+clock, against the simulated Orion 7P and ROV (``orion_daemon.sim``): a vehicle
+drifting on one of the seed paper's sinusoids, 5 Hz navigation with noise, a
+master arm the operator holds still. It runs the scenario twice on the same
+plant and the same sensor noise — once in bypass (the tool rides with the
+vehicle) and once compensated — and prints the tool tip's world-frame
+deviation for both, second by second and as RMS / max per axis.
 """
 
 from __future__ import annotations
 
-import asyncio
-import dataclasses
-import math
 import sys
 from pathlib import Path
 
-import can
+import numpy as np
 
-from orion_daemon.clock import VirtualClock
-from orion_daemon.codec import Codec
 from orion_daemon.config import load_config
-from orion_daemon.daemon import Daemon
+from orion_daemon.errors import ConfigError
 from orion_daemon.logs import configure_logging
-from orion_daemon.modes import status_names
-from orion_daemon.records import CommandHalf, StatusRecord
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.yaml"
-
-
-class _Peer:
-    def __init__(self, codec: Codec, channel: str) -> None:
-        self.codec = codec
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.counters: dict[str, int] = {}
-
-    def send(self, role: str, values: list[float]) -> None:
-        c = self.counters.get(role, 0)
-        self.counters[role] = (c + 1) % 16
-        fid, data = self.codec.encode(role, values, c)
-        self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+_REPO = Path(__file__).resolve().parents[1]
+_CANDIDATES = (_REPO / "hwconfig" / "orion7p.yaml", Path("/etc/orion-daemon/orion7p.yaml"))
+DEFAULT_SCENARIO = "paper_r20_20_00_s05.yaml"
 
 
-async def _run(config: Path, duration: float) -> int:
-    cfg = load_config(config)
-    buses = {
-        n: dataclasses.replace(b, interface="virtual", channel=f"demo-{n}")
-        for n, b in cfg.can.buses.items()
-    }
-    clock = VirtualClock()
-    daemon = Daemon(cfg, clock, buses=buses)
-    daemon.open()
-    clock.add_pump(daemon.edge.pump)
-    peer = _Peer(daemon.codec, buses["arm"].channel)
-    stop = asyncio.Event()
-    task = asyncio.create_task(daemon.run(stop, receive=False))
-    home = list(cfg.arm.home)
-    az_max = cfg.arm.joints[0].max
-    master_stops_at = duration * 0.75
-    print(f"orion-daemon demo: bypass mode, virtual bus, {duration:g} s of simulated time")
-    print(
-        "  master arm sweeps azimuth past its limit, then goes silent at "
-        f"t = {master_stops_at:g} s (the daemon must hold the last position)"
+def _default_config() -> Path:
+    for path in _CANDIDATES:
+        if path.exists():
+            return path
+    raise ConfigError(
+        "no hardware configuration found (looked in "
+        + ", ".join(str(p) for p in _CANDIDATES)
+        + "): pass --config"
     )
-    print(f"{'t [s]':>6} {'master az':>10} {'command az':>11} {'clamped':>8} {'sent':>6}  status")
-    last_cmd_az = math.nan
-    status = "-"
-    dt = 0.01
-    steps = round(duration / dt)
+
+
+def _scenario_dir(config: Path) -> Path:
+    for base in (_REPO, config.parent.parent, config.parent):
+        if (base / "tools" / "scenarios").is_dir():
+            return base / "tools" / "scenarios"
+    raise ConfigError(f"no tools/scenarios directory next to {config}")
+
+
+def run_demo(config: Path | None, duration: float | None) -> int:
+    from orion_daemon.sim.cosim import run_cosim
+    from orion_daemon.sim.scenario import load_scenario
+
+    configure_logging("warning")
     try:
-        for k in range(steps):
-            t = k * dt
-            master_az = 1.2 * az_max * math.sin(2 * math.pi * t / duration)
-            if t < master_stops_at:
-                q = [master_az, *home[1:]]
-                peer.send("master_a", q[0:3])
-                peer.send("master_b", q[3:6])
-            await clock.advance(dt)
-            while (msg := peer.bus.recv(0)) is not None:
-                rec = daemon.codec.decode(msg.arbitration_id, msg.data, clock.now())
-                if isinstance(rec, CommandHalf) and rec.first_joint == 0:
-                    last_cmd_az = rec.q[0]
-                    peer.send("feedback_a", list(rec.q))  # the arm reports what it was told
-                elif isinstance(rec, StatusRecord):
-                    status = ",".join(status_names(rec.faults)) or "OK"
-            if (k + 1) % round(1.0 / dt) == 0:
-                shown_master = f"{master_az:+.4f}" if t < master_stops_at else "   (none)"
-                print(
-                    f"{t + dt:6.1f} {shown_master:>10} {last_cmd_az:+11.4f} "
-                    f"{sum(daemon.clamp_count):8d} {daemon.commands_sent:6d}  {status}"
-                )
-    finally:
-        stop.set()
-        await clock.settle()
-        await task
-        peer.bus.shutdown()
+        cfg_path = config or _default_config()
+        cfg = load_config(cfg_path)
+        scenario = load_scenario(_scenario_dir(cfg_path) / DEFAULT_SCENARIO)
+    except ConfigError as exc:
+        print(f"orion-daemon: error: {exc}", file=sys.stderr)
+        return 2
+    duration = duration or 30.0
+    print(f"orion-daemon demo: {scenario.name} ({scenario.description.strip().splitlines()[0]})")
+    print(f"  {duration:g} s of simulated time on python-can's virtual bus, run twice on the")
+    print("  same plant and sensor noise: bypass, then compensated (engaged by the operator)")
+    runs = {}
+    for controller in ("uncompensated", "ours"):
+        runs[controller] = run_cosim(cfg, scenario, controller=controller, duration_s=duration)
+    off, on = runs["uncompensated"], runs["ours"]
+    t_engage = on.t_engage_s or 0.0
+    engage = on.engage
+    if engage is not None:
+        print(f"  t = {t_engage:g} s: mode request -> {engage.message}")
+    print()
+    print(f"{'t [s]':>6}  {'tip deviation |d| [cm]':>24}")
+    print(f"{'':>6}  {'bypass':>11} {'compensated':>12}")
+    for t in np.arange(t_engage + 2.0, duration + 1e-9, 2.0):
+        print(f"{t:6.0f}  {_norm_at(off, t_engage, t):11.2f} {_norm_at(on, t_engage, t):12.2f}")
+    print()
+    print("world-frame deviation of the tool tip since engagement (cm):")
+    print(f"  {'':<13} {'RMS x':>7} {'RMS y':>7} {'RMS z':>7} {'max |d|':>8}")
+    for name, run in (("bypass", off), ("compensated", on)):
+        d = run.deviation(t_engage)
+        rx, ry, rz = d.rms_cm
+        print(f"  {name:<13} {rx:7.2f} {ry:7.2f} {rz:7.2f} {d.max_norm_cm:8.2f}")
+    snap = on.daemon_snapshot
     print(
-        f"done: {daemon.commands_sent} command frames, "
-        f"{sum(daemon.clamp_count)} clamped at the azimuth limit {az_max:+.4f} rad, "
-        f"{daemon.edge.stats.rejected_total} input frames rejected"
+        f"daemon at the end: mode {snap['mode']}, status {','.join(snap['faults']) or 'OK'}, "
+        f"{snap['frames']['sent']} frames sent, "
+        f"{sum(snap['rejected'].values())} input frames rejected"
     )
     return 0
 
 
-def run_demo(config: Path | None, duration: float | None) -> int:
-    configure_logging("warning")
-    return asyncio.run(_run(config or DEFAULT_CONFIG, duration or 8.0))
+def _norm_at(run: object, t_from: float, t: float) -> float:
+    from orion_daemon.sim.cosim import CosimResult
+
+    assert isinstance(run, CosimResult)
+    log = run.log
+    i0 = int(np.searchsorted(log.t, t_from))
+    i = min(int(np.searchsorted(log.t, t)), len(log.t) - 1)
+    return float(np.linalg.norm(log.tool_pos[i] - log.tool_pos[i0]) * 100.0)
 
 
 if __name__ == "__main__":
