@@ -14,7 +14,7 @@ import structlog
 
 from orion_daemon import __version__
 from orion_daemon.clock import MonotonicClock
-from orion_daemon.config import Config, load_config
+from orion_daemon.config import BusConfig, Config, load_config
 from orion_daemon.errors import BusError, ConfigError
 from orion_daemon.logs import configure_logging
 
@@ -48,6 +48,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="map every bus onto python-can's in-process virtual bus",
     )
     p.add_argument(
+        "--channel-map",
+        default=None,
+        metavar="BUS=CHANNEL,...",
+        help="override bus channels, e.g. arm=vcan0,nav=vcan1",
+    )
+    p.add_argument(
+        "--interface",
+        default=None,
+        help="python-can interface for every bus (overrides the config)",
+    )
+    p.add_argument(
         "--demo",
         action="store_true",
         help="run against the built-in simulator on the virtual bus and print results",
@@ -67,6 +78,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
     p.add_argument("--version", action="version", version=f"orion-daemon {__version__}")
     return p
+
+
+def override_buses(
+    cfg: Config, channel_map: str | None, interface: str | None
+) -> dict[str, BusConfig]:
+    """The config's buses with ``--channel-map`` / ``--interface`` applied."""
+    buses = dict(cfg.can.buses)
+    if channel_map:
+        for item in channel_map.split(","):
+            name, sep, channel = item.partition("=")
+            name, channel = name.strip(), channel.strip()
+            if not sep or name not in buses or not channel:
+                raise ConfigError(
+                    f"--channel-map: got {item!r}, expected BUS=CHANNEL with BUS one of "
+                    + ", ".join(buses)
+                )
+            buses[name] = dataclasses.replace(buses[name], channel=channel)
+    if interface:
+        buses = {n: dataclasses.replace(b, interface=interface) for n, b in buses.items()}
+    return buses
 
 
 def summary(cfg: Config) -> str:
@@ -102,7 +133,11 @@ async def _serve(cfg: Config, args: argparse.Namespace) -> int:
     from orion_daemon.notify import SystemdNotifier
 
     log = structlog.get_logger("orion.daemon")
-    buses = virtual_buses(cfg) if args.virtual else None
+    buses = (
+        virtual_buses(cfg)
+        if args.virtual
+        else override_buses(cfg, args.channel_map, args.interface)
+    )
     clock = MonotonicClock()
     notifier = SystemdNotifier(log=log.bind(component="notify"))
     daemon = Daemon(cfg, clock, buses=buses, log=log, notifier=notifier)
