@@ -120,6 +120,66 @@ _FIRST_JOINT = {"a": 0, "b": 3}
 
 
 @dataclass(frozen=True, slots=True)
+class _Field:
+    """One little-endian integer signal: where its bits are and cantools' conversion."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    conversion: Any  # cantools BaseConversion: raw <-> scaled, exactly as cantools does it
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+
+class _Layout:
+    """Bit packing of a frame whose signals are all little-endian integers.
+
+    cantools compiles a general codec per message; for the daemon's layouts a
+    shift-and-mask over one 64-bit integer is four times cheaper, and the
+    scaling still goes through each signal's own cantools conversion object, so
+    the results are identical (``tests/test_codec.py`` checks that against
+    cantools on random frames). Frames with big-endian or IEEE-float signals
+    keep the cantools path.
+    """
+
+    def __init__(self, fields: Sequence[_Field]) -> None:
+        self.fields = tuple(fields)
+        self._unpack = tuple(
+            (f.name, f.start, f.mask, f.signed, 1 << (f.length - 1), 1 << f.length, f.conversion)
+            for f in self.fields
+        )
+        self._pack = tuple((f.name, f.start, f.mask, f.conversion) for f in self.fields)
+
+    @classmethod
+    def of(cls, msg: Any) -> _Layout | None:
+        fields = []
+        for s in msg.signals:
+            if s.byte_order != "little_endian" or s.conversion.is_float or s.multiplexer_ids:
+                return None
+            fields.append(_Field(s.name, s.start, s.length, s.is_signed, s.conversion))
+        return cls(fields)
+
+    def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        raw = int.from_bytes(data, "little")
+        out: dict[str, float] = {}
+        for name, start, mask, signed, sign_bit, span, conv in self._unpack:
+            v = (raw >> start) & mask
+            if signed and v & sign_bit:
+                v -= span
+            out[name] = conv.raw_to_scaled(v, False)
+        return out
+
+    def encode(self, values: Mapping[str, float | int], length: int) -> bytearray:
+        raw = 0
+        for name, start, mask, conv in self._pack:
+            raw |= (int(conv.numeric_scaled_to_raw(values[name])) & mask) << start
+        return bytearray(raw.to_bytes(length, "little"))
+
+
+@dataclass(frozen=True, slots=True)
 class FrameSpec:
     """A frame role bound to its DBC message."""
 
@@ -132,6 +192,7 @@ class FrameSpec:
     ranges: tuple[tuple[float, float], ...]  # DBC [min, max] per value signal
     slack: tuple[float, ...]  # half a quantisation step: decoded floats may sit just outside
     to_si: tuple[float, ...]  # factor from DBC unit to SI (deg -> rad)
+    layout: _Layout | None = None  # fast path; None: cantools' own codec
 
 
 class Codec:
@@ -232,7 +293,10 @@ class Codec:
         if crc8(frame_id, data[:CRC_BYTE]) != data[CRC_BYTE]:
             return Rejected(Reason.BAD_CRC, frame_id, f"{spec.name}: CRC mismatch")
         try:
-            raw = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+            if spec.layout is not None:
+                raw = spec.layout.decode(data)
+            else:
+                raw = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
         except Exception as exc:  # cantools' decode errors are not one type
             return Rejected(Reason.DECODE_ERROR, frame_id, f"{spec.name}: {exc}")
         counter = int(raw["Counter"])
@@ -270,7 +334,12 @@ class Codec:
             signals[sig] = min(max(phys, lo), hi)
         signals["Counter"] = counter % COUNTER_MODULO
         signals["CRC"] = 0
-        payload = bytearray(spec.message.encode(signals, scaling=True, strict=False))
+        for sig in spec.message.signals:
+            signals.setdefault(sig.name, 0)  # unused signals (reserved bits) encode as 0
+        if spec.layout is not None:
+            payload = spec.layout.encode(signals, spec.length)
+        else:
+            payload = bytearray(spec.message.encode(signals, scaling=True, strict=False))
         payload[CRC_BYTE] = crc8(spec.frame_id, payload[:CRC_BYTE])
         return spec.frame_id, bytes(payload)
 
@@ -322,6 +391,7 @@ def _bind(dbc: Path, role: str, msg: Any, override: int | None) -> FrameSpec:
         signals=want,
         ranges=tuple(ranges),
         slack=tuple(slack),
+        layout=_Layout.of(msg),
         to_si=tuple(factors),
     )
 

@@ -165,3 +165,28 @@ def test_encode_clamps_into_dbc_range() -> None:
     rec = CODEC.decode(fid, payload, 0)
     assert isinstance(rec, CommandHalf)
     assert rec.q[0] == pytest.approx(1.2, abs=1e-4)
+
+
+@pytest.mark.parametrize("role", sorted(ROLE_SIGNALS))
+@settings(max_examples=80, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8))
+def test_fast_layout_decodes_exactly_like_cantools(role: str, payload: bytes) -> None:
+    spec = CODEC.specs[role]
+    assert spec.layout is not None, "the shipped DBC should take the fast path"
+    want = spec.message.decode(payload, decode_choices=False, scaling=True)
+    assert spec.layout.decode(payload) == want
+
+
+@pytest.mark.parametrize("role", sorted(ROLE_SIGNALS))
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_fast_layout_encodes_exactly_like_cantools(role: str, data: st.DataObject) -> None:
+    spec = CODEC.specs[role]
+    assert spec.layout is not None
+    values: dict[str, float | int] = {}
+    for sig in spec.message.signals:
+        lo = sig.minimum if sig.minimum is not None else 0
+        hi = sig.maximum if sig.maximum is not None else 0
+        values[sig.name] = data.draw(st.floats(lo, hi, allow_nan=False))
+    want = spec.message.encode(values, scaling=True, strict=False)
+    assert bytes(spec.layout.encode(values, spec.length)) == want

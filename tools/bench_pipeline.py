@@ -1,0 +1,183 @@
+#!/usr/bin/env python3
+"""Cost of one compensated control cycle, stage by stage, for both predictors.
+
+    python tools/bench_pipeline.py [--cycles N] [--json]
+
+One cycle is what the daemon does per command tick in compensated mode, run
+back to back on this machine: decode a master-arm frame, predict the vehicle
+pose (with a navigation fix folded in every 10th cycle, as 5 Hz navigation at
+a 50 Hz predictor rate), compensation + IK (warm-started), one ruckig step,
+encode the three command frames. The vehicle moves on a 6-DOF drift, so the IK
+target moves every cycle. Each stage is timed with perf_counter; medians and
+p99 over all cycles after a warm-up. ``--json`` prints one object for the
+default predictor (keys cycle_p50_us, cycle_p99_us, predict_us, ik_us,
+ik_iterations, ruckig_us) with the per-predictor figures under "predictors".
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from orion_daemon.codec import Codec  # noqa: E402
+from orion_daemon.compensation import pose6_to_se3  # noqa: E402
+from orion_daemon.config import Config, load_config  # noqa: E402
+from orion_daemon.controller import Controller  # noqa: E402
+from orion_daemon.kinematics import ArmKinematics, load_arm_model  # noqa: E402
+from orion_daemon.records import MasterArmHalf, NavKind, NavSample  # noqa: E402
+
+Q_MASTER = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)
+NAV_EVERY = 10
+
+
+def vehicle(t: float) -> tuple[float, ...]:
+    return (
+        0.2 * math.sin(0.25 * t),
+        0.2 * math.cos(0.25 * t) - 0.2,
+        0.05 * math.sin(0.2 * t),
+        math.radians(1.5) * math.sin(0.3 * t),
+        math.radians(0.5) * math.sin(0.25 * t),
+        math.radians(2.0) * math.sin(0.2 * t),
+    )
+
+
+def nav_samples(t: float) -> list[NavSample]:
+    p = vehicle(t)
+    return [
+        NavSample(t, NavKind.POSE, (0, 1), p[0:2]),
+        NavSample(t, NavKind.POSE, (2,), p[2:3]),
+        NavSample(t, NavKind.POSE, (3, 4, 5), p[3:6]),
+    ]
+
+
+def p(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(q * len(s)))]
+
+
+def bench(cfg: Config, kind: str, cycles: int) -> dict[str, float]:
+    cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, kind=kind))
+    model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
+    kin = ArmKinematics(
+        model,
+        cfg.arm.tool_frame,
+        [j.min for j in cfg.arm.joints],
+        [j.max for j in cfg.arm.joints],
+        cfg.ik,
+    )
+    m = cfg.arm.mount
+    dt = 1.0 / cfg.tasks.command_hz
+    ctl = Controller(
+        kin, cfg.arm.joints, pose6_to_se3((*m.xyz, *m.rpy)), cfg.predictor, cfg.compensation, dt
+    )
+    codec = Codec.from_config(cfg)
+    # Warm-up in the daemon's own order: navigation, predictions, then engage.
+    t = 0.0
+    for k in range(1500):
+        t = k * dt
+        if k % (NAV_EVERY * 2) == 0:
+            for s in nav_samples(t):
+                ctl.nav_in(s)
+        ctl.predictor_tick(t, True)
+    q = np.array(Q_MASTER)
+    assert ctl.engage(t, q, np.zeros(6), hold=False), "predictor not ready"
+    fid, payload = codec.encode("master_a", list(Q_MASTER[0:3]), 0)
+    stages: dict[str, list[float]] = {
+        k: [] for k in ("decode", "predict", "ik", "ruckig", "encode")
+    }
+    cycle: list[float] = []
+    iterations: list[int] = []
+    counter = 0
+    gc.collect()
+    gc.freeze()
+    for k in range(cycles):
+        t += dt
+        if k % NAV_EVERY == 0:
+            for s in nav_samples(t - 0.05):
+                ctl.nav_in(s)
+        t0 = time.perf_counter()
+        rec = codec.decode(fid, payload, t)
+        t1 = time.perf_counter()
+        ctl.predictor_tick(t, True)
+        t2 = time.perf_counter()
+        ctl.compensation_tick(t, q, True)
+        t3 = time.perf_counter()
+        step = ctl.output_tick(t)
+        t4 = time.perf_counter()
+        counter = (counter + 1) % 16
+        codec.encode("command_a", [*step.q[0:3], 1.0], counter)
+        codec.encode("command_b", [*step.q[3:6], 1.0], counter)
+        codec.encode("command_aux", [0.05, 1.0], counter)
+        t5 = time.perf_counter()
+        assert isinstance(rec, MasterArmHalf)
+        for name, a, b in (
+            ("decode", t0, t1),
+            ("predict", t1, t2),
+            ("ik", t2, t3),
+            ("ruckig", t3, t4),
+            ("encode", t4, t5),
+        ):
+            stages[name].append(b - a)
+        cycle.append(t5 - t0)
+        assert ctl.last_ik is not None
+        iterations.append(ctl.last_ik.iterations)
+    gc.unfreeze()
+    warm = cycles // 10
+    out = {
+        "cycle_p50_us": 1e6 * statistics.median(cycle[warm:]),
+        "cycle_p99_us": 1e6 * p(cycle[warm:], 0.99),
+        "predict_us": 1e6 * statistics.median(stages["predict"][warm:]),
+        "ik_us": 1e6 * statistics.median(stages["ik"][warm:]),
+        "ik_iterations": float(statistics.median(iterations[warm:])),
+        "ik_iterations_max": float(max(iterations[warm:])),
+        "ruckig_us": 1e6 * statistics.median(stages["ruckig"][warm:]),
+        "decode_us": 1e6 * statistics.median(stages["decode"][warm:]),
+        "encode3_us": 1e6 * statistics.median(stages["encode"][warm:]),
+    }
+    return {k: round(v, 1) for k, v in out.items()}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=5000)
+    ap.add_argument("--config", type=Path, default=REPO / "hwconfig" / "orion7p.yaml")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args()
+    cfg = load_config(args.config)
+    results = {kind: bench(cfg, kind, args.cycles) for kind in ("kalman", "paper")}
+    default = results[cfg.predictor.kind]
+    if args.json:
+        print(json.dumps({**default, "predictor": cfg.predictor.kind, "predictors": results}))
+        return 0
+    cols = (
+        "cycle_p50_us",
+        "cycle_p99_us",
+        "decode_us",
+        "predict_us",
+        "ik_us",
+        "ruckig_us",
+        "encode3_us",
+        "ik_iterations",
+        "ik_iterations_max",
+    )
+    print(f"{'predictor':<10}" + "".join(f"{c:>18}" for c in cols))
+    for kind, r in results.items():
+        print(f"{kind:<10}" + "".join(f"{r[c]:>18}" for c in cols))
+    print("target: whole cycle median < 130 µs (one CAN frame time at 1 Mbit/s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
