@@ -83,11 +83,13 @@ class Peer:
 class Harness:
     """Daemon + peer on virtual buses and a virtual clock; use as an async context."""
 
-    def __init__(self, cfg: Config, prefix: str, daemon_cls: type[Daemon] = Daemon) -> None:
+    def __init__(
+        self, cfg: Config, prefix: str, daemon_cls: type[Daemon] = Daemon, **daemon_kw: Any
+    ) -> None:
         self.cfg = cfg
         self.clock = VirtualClock()
         self.buses = virtual_buses(cfg, prefix)
-        self.daemon = daemon_cls(cfg, self.clock, buses=self.buses)
+        self.daemon = daemon_cls(cfg, self.clock, buses=self.buses, **daemon_kw)
         self.peer = Peer(self.daemon.codec, self.buses)
         self.stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
