@@ -1,0 +1,168 @@
+"""``orion-replay``: a recorded log's inputs through a real daemon in virtual time.
+
+Writes the command frames the daemon produced to a candump log and, with
+``--compare``, checks them frame by frame against the recorded ones. See
+docs/record-replay.md for the time origin, mode changes and tolerances.
+
+Exit codes: 0 replayed (and matched), 1 ``--compare`` found a mismatch,
+2 bad command line or an unusable config or log (one ``error:`` line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+from typing import TextIO
+
+from orion_daemon import __version__
+
+PROG = "orion-replay"
+EXIT_OK = 0
+EXIT_MISMATCH = 1
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="Replay a recorded candump log's input frames through orion-daemon "
+        "in virtual time and write (and optionally compare) the command frames it sends.",
+        epilog="exit codes: 0 ok, 1 --compare found a mismatch, 2 usage or unusable input",
+    )
+    p.add_argument("--config", type=Path, required=True, help="hardware configuration YAML")
+    p.add_argument("--log", type=Path, required=True, help="recorded log (candump -L, .log)")
+    p.add_argument(
+        "-o", "--output", type=Path, default=None, help="write the produced frames here (.log)"
+    )
+    p.add_argument(
+        "--channel-map",
+        metavar="CHANNEL=BUS,...",
+        default=None,
+        help="which bus each log channel is (default: the config's channels, and "
+        "orion-<bus>), e.g. vcan0=arm,vcan1=nav",
+    )
+    p.add_argument(
+        "--origin",
+        default="auto",
+        metavar="auto|first|SECONDS",
+        help="when the recorded daemon started, on the log's time base (default auto: "
+        "from its first heartbeat if the log has it, else the log's first frame)",
+    )
+    p.add_argument(
+        "--with-status",
+        action="store_true",
+        help="also write and compare DAEMON_STATUS frames",
+    )
+    p.add_argument("--compare", action="store_true", help="diff against the recorded frames")
+    p.add_argument(
+        "--tolerance-lsb",
+        type=int,
+        default=None,
+        metavar="N",
+        help="compare decoded signals within N quantisation steps (joint LSB 0.0002 rad), "
+        "Mode exactly, ignoring Counter and CRC (default: exact payload bytes)",
+    )
+    p.add_argument(
+        "--time-tolerance",
+        type=float,
+        default=None,
+        metavar="S",
+        help="largest time difference of a matching frame pair (default: one command period)",
+    )
+    p.add_argument("--debug", action="store_true", help="show tracebacks and daemon logs")
+    p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    return p
+
+
+class _Usage(Exception):
+    pass
+
+
+def run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from orion_daemon.codec import Codec
+    from orion_daemon.config import load_config
+    from orion_daemon.logs import configure_logging
+    from orion_daemon.record import (
+        US,
+        compare,
+        load_log,
+        parse_channel_map,
+        replay,
+        resolve_origin,
+        write_frames,
+    )
+
+    if args.tolerance_lsb is not None and args.tolerance_lsb < 0:
+        raise _Usage(f"--tolerance-lsb: got {args.tolerance_lsb}, expected N >= 0")
+    if args.time_tolerance is not None and not args.time_tolerance >= 0:
+        raise _Usage(f"--time-tolerance: got {args.time_tolerance:g}, expected S >= 0")
+    configure_logging("debug" if args.debug else "warning", err)
+    cfg = load_config(args.config)
+    mapping = parse_channel_map(args.channel_map, cfg) if args.channel_map else None
+    log = load_log(args.log, cfg, mapping)
+    origin, why = resolve_origin(log, cfg, args.origin)
+    result = replay(cfg, log, origin_us=origin, with_status=args.with_status)
+
+    def p(line: str) -> None:
+        out.write(line + "\n")
+
+    p(
+        f"replayed {result.log_seconds:.3f} s of log ({result.inputs} input frames) in "
+        f"{result.wall_seconds:.2f} s ({result.speed:.1f} s of log per s), origin "
+        f"{result.origin_us / US:.6f} ({why})"
+    )
+    for ev in result.mode_events:
+        state = "ok" if ev.ok else "REFUSED"
+        p(f"mode at {ev.t_s:.6f} s: {ev.target} ({ev.source}) {state}: {ev.message}")
+    if args.output is not None:
+        n = write_frames(args.output, result.produced)
+        p(f"wrote {n} frames to {args.output}")
+    if not args.compare:
+        return EXIT_OK
+    codec = Codec.from_config(cfg)
+    tol = args.time_tolerance if args.time_tolerance is not None else 1.0 / cfg.tasks.command_hz
+    recorded = [f for f in log.outputs(with_status=args.with_status, codec=codec)]
+    recorded = [f for f in recorded if f.us >= result.origin_us]
+    cmp = compare(
+        recorded,
+        result.produced,
+        codec,
+        result.origin_us,
+        tolerance_lsb=args.tolerance_lsb,
+        time_tolerance_s=tol,
+    )
+    for line in cmp.summary_lines():
+        p(line)
+    return EXIT_OK if cmp.ok else EXIT_MISMATCH
+
+
+def main(
+    argv: list[str] | None = None, *, stdout: TextIO | None = None, stderr: TextIO | None = None
+) -> int:
+    from orion_daemon.errors import OrionError
+
+    out = stdout if stdout is not None else sys.stdout
+    err = stderr if stderr is not None else sys.stderr
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version or a usage error, already printed
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    try:
+        return run(args, out, err)
+    except (_Usage, OrionError) as exc:
+        if args.debug:
+            traceback.print_exc(file=err)
+        err.write(f"{PROG}: error: {exc}\n")
+        return EXIT_USAGE
+    except OSError as exc:
+        if args.debug:
+            traceback.print_exc(file=err)
+        err.write(f"{PROG}: error: {exc}\n")
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
