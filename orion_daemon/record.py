@@ -37,7 +37,6 @@ of quantisation steps, and the times within a tolerance.
 from __future__ import annotations
 
 import asyncio
-import bisect
 import contextlib
 import dataclasses
 import itertools
@@ -460,42 +459,53 @@ class _ModeChange:
 def _mode_changes(
     cfg: Config, codec: Codec, log: ReplayLog, origin_us: int, snap: _Snapper
 ) -> list[_ModeChange]:
+    """The recorded mode changes, in log order.
+
+    With ``operator.comp_switch``, a bypass/compensated change is the daemon's
+    own reaction to the master's switch when a CompRequest edge in that
+    direction comes *before* the first frame in the new mode in the log (a
+    daemon answers the switch frame at once) and at most one command period
+    earlier; a change that shows before the edge was requested otherwise.
+    """
     command_period_us = round(US / cfg.tasks.command_hz)
     aux_id = codec.frame_id("master_aux")
-    comp_edges: list[tuple[int, bool]] = []  # (µs, comp_request after the edge)
-    prev_req = False
-    for f in log.frames:
-        if f.output or f.frame.frame_id != aux_id or f.us < origin_us:
-            continue
-        rec = codec.decode(f.frame.frame_id, f.frame.data, 0.0)
-        if isinstance(rec, MasterAux):
-            if rec.comp_request != prev_req:
-                comp_edges.append((f.us, rec.comp_request))
-            prev_req = rec.comp_request
-    edge_times = [us for us, _ in comp_edges]
     switch = bool(getattr(getattr(cfg, "operator", None), "comp_switch", False))
-
     changes: list[_ModeChange] = []
     mode = int(INITIAL_MODE)
+    comp_request = False
+    last_edge: tuple[int, bool] | None = None  # (µs, CompRequest after the edge)
     for f in log.frames:
-        if not f.output or f.us < origin_us:
+        if f.us < origin_us:
+            continue
+        if not f.output:
+            if f.frame.frame_id == aux_id:
+                rec = codec.decode(f.frame.frame_id, f.frame.data, 0.0)
+                if isinstance(rec, MasterAux):
+                    if rec.comp_request != comp_request:
+                        last_edge = (f.us, rec.comp_request)
+                    comp_request = rec.comp_request
             continue
         m = _recorded_mode(codec, f)
         if m is None or m not in Mode._value2member_map_:
             continue
         t = snap(f.us - origin_us, f.frame.frame_id)
         if m == mode:
-            if changes and changes[-1].target == m:
+            if changes and (not changes[-1].retries or changes[-1].retries[-1] != t):
                 changes[-1].retries.append(t)
             continue
         target = Mode(m)
-        by_switch = False
-        if switch and {Mode(mode), target} == {Mode.BYPASS, Mode.COMPENSATED}:
-            lo = bisect.bisect_left(edge_times, f.us - command_period_us)
-            hi = bisect.bisect_right(edge_times, f.us)
-            by_switch = any(on == (target == Mode.COMPENSATED) for _, on in comp_edges[lo:hi])
+        by_switch = (
+            switch
+            and {Mode(mode), target} == {Mode.BYPASS, Mode.COMPENSATED}
+            and last_edge is not None
+            and last_edge[1] == (target == Mode.COMPENSATED)
+            and f.us - last_edge[0] <= command_period_us
+        )
         changes.append(_ModeChange(t, target, by_switch))
+        last_edge = None
         mode = m
+    for c in changes:
+        c.retries = [r for r in c.retries if r > c.t]
     return changes
 
 
@@ -804,6 +814,7 @@ def _pair_difference(
     raw_p = _raw_signals(codec, fid, prod)
     lsb = 0
     worst = ""
+    worst_sig = ""
     if raw_r is not None and raw_p is not None:
         for sig, a in raw_r.items():
             if sig in ("Counter", "CRC", "Mode"):
@@ -812,14 +823,17 @@ def _pair_difference(
             if d > lsb:
                 lsb = d
                 step = _signal_step(codec, fid, sig)
-                worst = f"{sig} differs by {d} LSB ({d * step:.6g})"
+                worst, worst_sig = f"{sig} differs by {d} LSB ({d * step:.6g})", sig
     if tolerance_lsb is None:
         if rec == prod:
             return "", lsb
-        what = worst or "payload differs"
+        what = "payload differs"
         if raw_r is not None and raw_p is not None:
             changed = [s for s in raw_r if raw_r[s] != raw_p.get(s)]
-            what = ", ".join(changed) + " differ" + (f"; {worst}" if worst else "")
+            if changed == [worst_sig]:
+                what = worst
+            else:
+                what = ", ".join(changed) + " differ" + (f"; {worst}" if worst else "")
         return f"recorded {rec.hex().upper()} produced {prod.hex().upper()}: {what}", lsb
     if raw_r is None or raw_p is None:
         if rec == prod:
