@@ -491,14 +491,16 @@ def run_in_guest(tools: GuestTools, pytest_args: Sequence[str]) -> int:
         failure = f"guest ended without a pytest result (vng exit {vng_code})"
         code = EXIT_BOOT_FAILURE
 
-    if failure or code != 0:
-        if failure:
-            log(failure)
+    if failure:
+        log(failure)
         tail = console.tail(CONSOLE_TAIL_LINES)
         print(f"----- guest console (last {len(tail)} lines of {console_log}) -----")
         print("\n".join(tail))
         print("----- end of guest console -----", flush=True)
         log(f"console log and results kept in {results}")
+    elif code != 0:
+        # pytest's own report was already shown live; the full console is on disk.
+        log(f"pytest exit {code}; console log and JUnit XML kept in {results}")
     elif not kept:
         shutil.rmtree(results, ignore_errors=True)
     return code

@@ -11,6 +11,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -26,6 +27,8 @@ from .conftest import (
     cansend,
     recv_until,
 )
+
+pytest_plugins = ("pytester",)
 
 
 def test_python_can_receives_frames_sent_by_cansend(
@@ -266,3 +269,29 @@ def test_recorder_hides_its_sync_frames(
     assert [message.arbitration_id for message in messages] == [0x5A5]
     assert messages[0].channel == second
     assert all(f"{SYNC_ID:08X}#" not in line for line in recorder.lines)
+
+
+def test_a_bus_left_open_fails_the_test(
+    vcan_channels: tuple[str, str], pytester: pytest.Pytester
+) -> None:
+    pytester.makeconftest(Path(__file__).with_name("conftest.py").read_text())
+    pytester.makepyfile(
+        test_leak=f"""
+        import can
+
+        def test_forgets_to_close(vcan_channels):
+            can.Bus(interface="socketcan", channel={vcan_channels[0]!r})
+
+        def test_closes(vcan_channels):
+            with can.Bus(interface="socketcan", channel={vcan_channels[0]!r}):
+                pass
+        """
+    )
+
+    # Without hypothesis's plugin: importing it costs ~20 s in a TCG guest.
+    result = pytester.runpytest_inprocess(
+        "-m", "vcan", "-p", "no:cacheprovider", "-p", "no:hypothesispytest"
+    )
+
+    result.assert_outcomes(passed=2, errors=1)
+    result.stdout.fnmatch_lines(["*test left 1 bus(es) open: *vcan0*"])
