@@ -53,7 +53,7 @@ from orion_daemon.canbus import BusPort, BusTap, LogFormatError, LogWriter, RawF
 from orion_daemon.clock import VirtualClock
 from orion_daemon.codec import Codec
 from orion_daemon.config import BusConfig, Config
-from orion_daemon.daemon import Daemon
+from orion_daemon.daemon import INPUT_ROLES, Daemon
 from orion_daemon.errors import OrionError
 from orion_daemon.modes import INITIAL_MODE, Mode
 from orion_daemon.records import CommandAux, CommandHalf, MasterAux, StatusRecord
@@ -420,8 +420,6 @@ class _Snapper:
             1.0 / t.status_hz,
         ]
         streams = {"master": cfg.can.master, "feedback": cfg.can.feedback, "nav": cfg.can.nav}
-        from orion_daemon.daemon import INPUT_ROLES
-
         self._stream_period: dict[int, float] = {
             codec.frame_id(role): streams[stream].period_s
             for stream, roles in INPUT_ROLES.items()
