@@ -5,6 +5,7 @@
 #   systemd          systemd-analyze verify for the unit files
 #   iproute2, kmod   `ip link add ... type vcan`, `modprobe vcan`
 #   coreutils        stdbuf (line-buffered candump)
+#   shellcheck       lints the service install/uninstall scripts (tests/test_systemd_unit.py)
 #   qemu-system-*, linux-image-*, busybox-static
 #                    the virtme-ng guest that runs the tier where the host kernel has no vcan
 #
@@ -15,7 +16,7 @@ set -euo pipefail
 
 step_timeout="${CI_INSTALL_TIMEOUT:-900}"
 
-packages=(can-utils systemd iproute2 kmod coreutils busybox-static)
+packages=(can-utils systemd iproute2 kmod coreutils busybox-static shellcheck)
 case "$(dpkg --print-architecture 2>/dev/null || echo unknown)" in
     amd64) packages+=(qemu-system-x86 linux-image-amd64) ;;
     arm64) packages+=(qemu-system-arm linux-image-arm64) ;;
