@@ -7,10 +7,15 @@ limits, NaN, jumping every tick — each output ``(q, v, a)`` stays inside the
 per-joint position, velocity and acceleration limits, and
 ``(a_k − a_{k−1}) / dt`` stays inside the jerk limit.
 
-Joints are time-synchronised (``Synchronization.Time``): they arrive together,
-so the joint-space path stays a coordinated one instead of one joint finishing
-early while the others go on. The price: a joint whose target runs away at its
-full speed slows every other joint down with it.
+Joints are time-synchronised (``Synchronization.Time``) by default: they
+arrive together, so the joint-space path stays a coordinated one instead of one
+joint finishing early while the others go on. The price: a joint whose target
+runs away at its full speed slows every other joint down with it
+(``synchronized=False`` plans each joint on its own).
+
+:meth:`JointTrajectory.step_velocity` is the velocity interface for a speed
+controller above this stage (the seed paper's "joint speed proportional to the
+angle delta"): the same limits and the same stop-inside invariant.
 
 How the limits are kept:
 
@@ -138,7 +143,9 @@ class JointTrajectory:
     target) or :meth:`step_stop` (planned stop) once per tick.
     """
 
-    def __init__(self, limits: Sequence[JointLimit], dt: float) -> None:
+    def __init__(
+        self, limits: Sequence[JointLimit], dt: float, *, synchronized: bool = True
+    ) -> None:
         if not limits:
             raise ValueError("at least one joint limit is needed")
         if not (math.isfinite(dt) and dt > 0.0):
@@ -171,7 +178,8 @@ class JointTrajectory:
         self._inp = InputParameter(n)
         self._out = OutputParameter(n)
         self._configure(self._inp)
-        self._inp.synchronization = Synchronization.Time
+        self._sync = Synchronization.Time if synchronized else Synchronization.No
+        self._inp.synchronization = self._sync
 
         self._brake_otg = Ruckig(n, dt)
         self._brake_inp = InputParameter(n)
@@ -183,6 +191,14 @@ class JointTrajectory:
         self._brake_inp.synchronization = Synchronization.No
         self._brake_inp.target_velocity = self._zeros
         self._brake_inp.target_acceleration = self._zeros
+
+        self._vel_otg = Ruckig(n, dt)
+        self._vel_inp = InputParameter(n)
+        self._vel_out = OutputParameter(n)
+        self._configure(self._vel_inp)
+        self._vel_inp.control_interface = ControlInterface.Velocity
+        self._vel_inp.synchronization = Synchronization.No
+        self._vel_inp.target_acceleration = self._zeros
 
         self._q: list[float] = []
         self._v: list[float] = []
@@ -366,7 +382,7 @@ class JointTrajectory:
             # on its own time-optimal plan is still a safe way to the target.
             self._inp.synchronization = Synchronization.No
             result = self._plan(tq, self._zeros, self._zeros)
-            self._inp.synchronization = Synchronization.Time
+            self._inp.synchronization = self._sync
             name = UNSYNCHRONIZED
         if result is None:
             self._reached = None
@@ -377,6 +393,7 @@ class JointTrajectory:
 
         out = self._out
         self._brake_otg.reset()  # its last plan is no longer where we are
+        self._vel_otg.reset()
         self._q, self._v, self._a = (
             list(out.new_position),
             list(out.new_velocity),
@@ -493,6 +510,75 @@ class JointTrajectory:
                 return None
         return result
 
+    def step_velocity(self, target_v: Sequence[float]) -> TrajectoryStep:
+        """One tick of ruckig's velocity interface towards ``target_v``, every limit kept.
+
+        For a speed controller above this stage (each joint commanded at a
+        speed, e.g. proportional to its remaining angle). Each joint reaches
+        its target speed on its own time-optimal, jerk-limited profile
+        (unsynchronised: a speed target has no common arrival). The target
+        speed is cut to the velocity limit and, near a position limit, to what
+        can still stop inside it; a new state from which the joint's shortest
+        stop would leave the limits is refused in favour of the brake. The
+        invariant of :meth:`step` holds: the state can always stop inside.
+        """
+        self._require_initialised()
+        n = self._n
+        if len(target_v) != n:
+            raise ValueError(f"targets need {n} values")
+        tv = [float(x) for x in target_v]
+        self._reached = None
+        if not all(map(math.isfinite, tv)):
+            return self._brake(ok=False, result=REJECTED_TARGET, clamped=False)
+        clamped = False
+        dt = self._dt
+        near: list[int] = []
+        for i in range(n):
+            vmax = self._vmax[i]
+            v = min(max(tv[i], -vmax), vmax)
+            q = self._q[i]
+            if self._hi[i] - q <= self._far[i] or q - self._lo[i] <= self._far[i]:
+                near.append(i)
+                if v != 0.0:
+                    room = self._hi[i] - q if v > 0.0 else q - self._lo[i]
+                    amax, jmax = self._amax[i], self._jmax[i]
+                    if abs(v) * dt + stopping_distance(v, amax, jmax) > room:
+                        cap = max_stoppable_speed(room, amax, jmax, dt)
+                        if abs(v) > cap:
+                            v = math.copysign(cap, v)
+            if abs(v) < _FLUSH:
+                v = 0.0
+            if v != tv[i]:
+                clamped = True
+            tv[i] = v
+        inp = self._vel_inp
+        inp.current_position = self._q
+        inp.current_velocity = self._v
+        inp.current_acceleration = self._a
+        inp.target_velocity = tv
+        try:
+            res = self._vel_otg.update(inp, self._vel_out)
+        except RuckigError as exc:
+            res = _error_name(exc)
+        if isinstance(res, str) or res not in _OK_RESULTS:
+            self._vel_otg.reset()
+            name = res if isinstance(res, str) else str(res.name)
+            return self._brake(ok=False, result=name, clamped=clamped)
+        out = self._vel_out
+        previous = self._q, self._v, self._a
+        self._q = list(out.new_position)
+        self._v = list(out.new_velocity)
+        self._a = list(out.new_acceleration)
+        if any(self._single_brake_leaves(i) for i in near):
+            self._q, self._v, self._a = previous
+            self._vel_otg.reset()
+            return self._brake(ok=True, result=POSITION_LIMIT_BRAKE, clamped=clamped)
+        self._otg.reset()  # the position tracker's last plan is no longer where we are
+        self._brake_otg.reset()
+        return TrajectoryStep(
+            tuple(self._q), tuple(self._v), tuple(self._a), True, res.name, clamped
+        )
+
     def step_stop(self) -> TrajectoryStep:
         """One tick of a planned, jerk-limited stop (ruckig's velocity interface)."""
         self._require_initialised()
@@ -522,6 +608,7 @@ class JointTrajectory:
 
     def _brake(self, *, ok: bool, result: str | None, clamped: bool) -> TrajectoryStep:
         self._otg.reset()  # this tick's output is not the tracker's
+        self._vel_otg.reset()
         inp = self._brake_inp
         inp.current_position = self._q
         inp.current_velocity = self._v
