@@ -26,7 +26,7 @@ import collections
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -70,6 +70,20 @@ class CompensationParams:
     #: in over this time (quintic, continuous in position and velocity) so the
     #: arm target has no steps at the navigation rate. 0 disables.
     prediction_smoothing_s: float = 0.0
+    #: Time-synchronise the joints of the output stage (all arrive together). A
+    #: target that moves every tick is tracked far more closely unsynchronised:
+    #: synchronised, the joint with the longest way slows all the others.
+    synchronized_output: bool = True
+    #: Output stage. ``"ruckig"``: jerk-limited tracking of the target position
+    #: (with its feed-forward velocity and acceleration). ``"proportional"``: the
+    #: seed paper's speed controller, each joint commanded at the speed
+    #: ``gain·Δq + kd·dΔq/dt`` (Δq = target − command) through the jerk-limited
+    #: velocity interface, which keeps every limit.
+    output: Literal["ruckig", "proportional"] = "ruckig"
+    #: proportional: speed per angle delta, 1/s.
+    proportional_gain: float = 4.0
+    #: proportional: derivative gain on the angle delta, s (0: a P speed controller).
+    proportional_kd: float = 0.0
 
     def check(self) -> None:
         check_positive("fade_s", self.fade_s, "a fade time > 0 s")
@@ -79,6 +93,11 @@ class CompensationParams:
         check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
         if not self.prediction_smoothing_s >= 0.0:
             raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
+        if self.output not in ("ruckig", "proportional"):
+            raise Invalid("output", self.output, "one of 'ruckig', 'proportional'")
+        check_positive("proportional_gain", self.proportional_gain, "a gain > 0 1/s")
+        if not self.proportional_kd >= 0.0:
+            raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,7 +160,9 @@ class Controller:
         self.predictor: Predictor = make_predictor(predictor_cfg)
         self.scorer = ResidualScorer(params.residual_window_s)
         self.compensator = Compensator(vehicleMarm)
-        self.trajectory = JointTrajectory(limits, command_dt)
+        self.trajectory = JointTrajectory(
+            limits, command_dt, synchronized=params.synchronized_output
+        )
         self._nav: collections.deque[NavSample] = collections.deque(maxlen=NAV_BUFFER)
         self.nav_dropped = 0
         # Latest-value handoffs.
@@ -149,6 +170,7 @@ class Controller:
         self._jump: tuple[float, ...] | None = None  # prediction change being blended in
         self._jump_t = 0.0
         self.target: IkTarget | None = None
+        self._delta: list[float] | None = None  # proportional output: last angle delta
         self.last_step: TrajectoryStep | None = None
         # Compensation state.
         self.blend = Blend(0.0)
@@ -248,6 +270,7 @@ class Controller:
         self._q_seed = np.array(q_now, dtype=np.float64)
         self.trajectory.reset(list(q_now), list(v_now))
         self.target = None
+        self._delta = None
         self.engaged = True
         return True
 
@@ -355,6 +378,7 @@ class Controller:
         """One command-rate step towards the latest target (or a planned stop)."""
         tgt = self.target
         if tgt is None:
+            self._delta = None
             step = self.trajectory.step_stop()
         else:
             h = max(0.0, now - tgt.t)
@@ -363,11 +387,31 @@ class Controller:
                 for qi, vi, ai in zip(tgt.q, tgt.v, tgt.a, strict=True)
             ]
             v = [vi + ai * h for vi, ai in zip(tgt.v, tgt.a, strict=True)]
-            step = self.trajectory.step(q, v, tgt.a)
+            if self.params.output == "proportional":
+                step = self._proportional_step(q, v)
+            else:
+                step = self.trajectory.step(q, v, tgt.a)
         if not step.ok:
             self.trajectory_errors += 1
         self.last_step = step
         return step
+
+    def _proportional_step(self, q: list[float], v_ff: list[float]) -> TrajectoryStep:
+        """The seed paper's output: joint speed proportional to the angle delta (PD).
+
+        ``v_ff`` (zero without feed-forward) is added to the speed: the delta
+        then only has to correct the error, not drive the motion.
+        """
+        p = self.params
+        q_cmd = self.trajectory.state[0]
+        delta = [t - qc for t, qc in zip(q, q_cmd, strict=True)]
+        previous = self._delta
+        self._delta = delta
+        v = [vf + p.proportional_gain * d for vf, d in zip(v_ff, delta, strict=True)]
+        if previous is not None and p.proportional_kd > 0.0:
+            k = p.proportional_kd / self.trajectory.dt
+            v = [vi + k * (d - d0) for vi, d, d0 in zip(v, delta, previous, strict=True)]
+        return self.trajectory.step_velocity(v)
 
     def track(self, q: FloatArray) -> TrajectoryStep:
         """One step towards a joint target at rest (compensated -> bypass return)."""
@@ -378,6 +422,7 @@ class Controller:
         return step
 
     def reset_output(self, q: FloatArray, v: FloatArray) -> None:
+        self._delta = None
         self.trajectory.reset(list(q), list(v))
 
     # ------------------------------------------------------------------ status
