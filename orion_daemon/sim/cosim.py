@@ -57,13 +57,60 @@ def _unchanged(cfg: Config) -> Config:
     return cfg
 
 
+@dataclass(frozen=True, slots=True)
+class PaperTuning:
+    """The seed paper's controller: equation 1's μ/λ and its speed controller's gains.
+
+    One set for every scenario, as in the paper ("the same, previously
+    optimized set of μ/λ parameters"); found by ``tools/bench_compensation.py
+    --tune-paper`` (a grid search on the benchmark's own objective).
+    """
+
+    mu: float
+    lam: float
+    #: Speed per angle delta of the PD speed controller, 1/s.
+    gain: float
+    #: Derivative gain of the PD speed controller, s.
+    kd: float = 0.05
+    #: The paper's prediction timeframe ("roughly one second").
+    horizon_s: float = 1.0
+
+
+#: Result of ``tools/bench_compensation.py --tune-paper`` (see docs/results/README.md).
+PAPER_TUNED = PaperTuning(mu=0.1, lam=0.0, gain=3.0)
+
+
+def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
+    """The seed paper's method on our plant: eq. 1 predictor, eq. 2 target, PD speed output.
+
+    No feed-forward and no prediction smoothing (the paper had neither); the
+    output is the paper's speed controller (joint speed proportional to the
+    angle delta), run through the limit-keeping velocity stage.
+    """
+
+    def paper(cfg: Config) -> Config:
+        pp = dataclasses.replace(
+            cfg.predictor.paper, mu=tuning.mu, lam=tuning.lam, horizon_s=tuning.horizon_s
+        )
+        predictor = dataclasses.replace(cfg.predictor, kind="paper", paper=pp)
+        comp = dataclasses.replace(
+            cfg.compensation,
+            feedforward=False,
+            prediction_smoothing_s=0.0,
+            output="proportional",
+            proportional_gain=tuning.gain,
+            proportional_kd=tuning.kd,
+        )
+        return dataclasses.replace(cfg, predictor=predictor, compensation=comp)
+
+    return paper
+
+
 #: Config override per named controller; ``None``: the run never engages compensation.
-#: "paper" (the seed paper's predictor) and "ours" will select their variant through
-#: the compensation section of the config once it exists; until then both run the
-#: configuration unchanged.
+#: ``"ours"`` is the hardware configuration as shipped (hwconfig/orion7p.yaml).
 CONTROLLERS: dict[str, ConfigOverride | None] = {
     "uncompensated": None,
-    "paper": _unchanged,
+    "paper": paper_controller(),
     "ours": _unchanged,
 }
 
