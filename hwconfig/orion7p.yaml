@@ -45,3 +45,24 @@ control:
 
 logging:
   level: info
+
+# Compensated mode, tuned on the co-simulation benchmark (tools/bench_compensation.py;
+# docs/results/). The lookahead (latency_s + horizon_s = 0.15 s) stands for the
+# delay from command to arm motion (simulated servo: ~0.22 s, measured) minus
+# what the feed-forward already leads by, not the paper's 1 s; less process
+# noise than the predictor's defaults makes the feed-forward velocity quieter.
+predictor:
+  kind: kalman
+  kalman:
+    latency_s: 0.05
+    horizon_s: 0.1
+    q_accel_translation: 1.0e-5
+    q_omega2: 1.0e-4
+compensation:
+  # Feed-forward joint velocity (J⁺ of the predicted vehicle velocity) plus a
+  # proportional correction of the angle delta, through the jerk-limited
+  # velocity stage; the position-interface ruckig tracker ("ruckig") chases the
+  # 5 Hz target steps with time-optimal bursts (cm-level ripple).
+  output: proportional
+  proportional_gain: 2.0
+  feedforward: true
