@@ -25,6 +25,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -67,7 +68,7 @@ def p(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q * len(s)))]
 
 
-def bench(cfg: Config, kind: str, cycles: int) -> dict[str, float]:
+def bench(cfg: Config, kind: Literal["paper", "kalman"], cycles: int) -> dict[str, float]:
     cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, kind=kind))
     model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
     kin = ArmKinematics(
@@ -156,7 +157,8 @@ def main() -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     cfg = load_config(args.config)
-    results = {kind: bench(cfg, kind, args.cycles) for kind in ("kalman", "paper")}
+    kinds: tuple[Literal["paper", "kalman"], ...] = ("kalman", "paper")
+    results = {kind: bench(cfg, kind, args.cycles) for kind in kinds}
     default = results[cfg.predictor.kind]
     if args.json:
         print(json.dumps({**default, "predictor": cfg.predictor.kind, "predictors": results}))
