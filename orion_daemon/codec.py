@@ -85,17 +85,25 @@ def _crc8_table() -> tuple[int, ...]:
 _CRC8 = _crc8_table()
 
 
-def crc8_j1850(data: bytes | bytearray) -> int:
-    """SAE J1850 CRC-8 (poly 0x1D, init 0xFF, final XOR 0xFF); check value 0x4B."""
-    crc = 0xFF
+def _crc_run(data: bytes | bytearray | tuple[int, ...], crc: int = 0xFF) -> int:
     for b in data:
         crc = _CRC8[crc ^ b]
-    return crc ^ 0xFF
+    return crc
+
+
+def crc8_j1850(data: bytes | bytearray) -> int:
+    """SAE J1850 CRC-8 (poly 0x1D, init 0xFF, final XOR 0xFF); check value 0x4B."""
+    return _crc_run(data) ^ 0xFF
+
+
+def crc_seed(frame_id: int) -> int:
+    """The CRC register after the frame ID's two bytes (precomputed per frame)."""
+    return _crc_run((frame_id & 0xFF, (frame_id >> 8) & 0xFF))
 
 
 def crc8(frame_id: int, payload: bytes | bytearray) -> int:
     """The frame CRC: J1850 over the frame ID (2 bytes, little-endian) and ``payload``."""
-    return crc8_j1850(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(payload))
+    return _crc_run(payload, crc_seed(frame_id)) ^ 0xFF
 
 
 # What each role needs from its DBC message: value signals in record order.
@@ -193,6 +201,8 @@ class FrameSpec:
     slack: tuple[float, ...]  # half a quantisation step: decoded floats may sit just outside
     to_si: tuple[float, ...]  # factor from DBC unit to SI (deg -> rad)
     layout: _Layout | None = None  # fast path; None: cantools' own codec
+    reserved: tuple[str, ...] = ()  # DBC signals no role value fills: encoded as 0
+    crc_seed: int = 0xFF  # CRC register after the frame ID bytes
 
 
 class Codec:
@@ -290,7 +300,7 @@ class Codec:
             return Rejected(
                 Reason.BAD_LENGTH, frame_id, f"{spec.name}: {len(data)} bytes, want {spec.length}"
             )
-        if crc8(frame_id, data[:CRC_BYTE]) != data[CRC_BYTE]:
+        if _crc_run(data[:CRC_BYTE], spec.crc_seed) ^ 0xFF != data[CRC_BYTE]:
             return Rejected(Reason.BAD_CRC, frame_id, f"{spec.name}: CRC mismatch")
         try:
             if spec.layout is not None:
@@ -334,13 +344,13 @@ class Codec:
             signals[sig] = min(max(phys, lo), hi)
         signals["Counter"] = counter % COUNTER_MODULO
         signals["CRC"] = 0
-        for sig in spec.message.signals:
-            signals.setdefault(sig.name, 0)  # unused signals (reserved bits) encode as 0
+        for name in spec.reserved:
+            signals[name] = 0
         if spec.layout is not None:
             payload = spec.layout.encode(signals, spec.length)
         else:
             payload = bytearray(spec.message.encode(signals, scaling=True, strict=False))
-        payload[CRC_BYTE] = crc8(spec.frame_id, payload[:CRC_BYTE])
+        payload[CRC_BYTE] = _crc_run(payload[:CRC_BYTE], spec.crc_seed) ^ 0xFF
         return spec.frame_id, bytes(payload)
 
     def frame_id(self, role: str) -> int:
@@ -392,6 +402,8 @@ def _bind(dbc: Path, role: str, msg: Any, override: int | None) -> FrameSpec:
         ranges=tuple(ranges),
         slack=tuple(slack),
         layout=_Layout.of(msg),
+        reserved=tuple(s.name for s in msg.signals if s.name not in (*want, "Counter", "CRC")),
+        crc_seed=crc_seed(frame_id),
         to_si=tuple(factors),
     )
 
