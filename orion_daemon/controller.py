@@ -33,7 +33,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from orion_daemon.compensation import Compensator, pose6_to_se3, smoothstep5
-from orion_daemon.kinematics import ArmKinematics, IkResult
+from orion_daemon.kinematics import ArmKinematics, IkResult, damped_pinv_apply
 from orion_daemon.limits import JointLimit
 from orion_daemon.predict import (
     PaperParams,
@@ -80,12 +80,20 @@ class CompensationParams:
     #: ``gain·Δq + kd·dΔq/dt`` (Δq = target − command) through the jerk-limited
     #: velocity interface, which keeps every limit.
     output: Literal["ruckig", "proportional"] = "ruckig"
+    #: Bound each IK solve to what the joints can travel in ``ik_rate_bound``
+    #: compensation cycles at their velocity limits, around the previous
+    #: solution (0: only the position limits). A target moving faster than the
+    #: arm then saturates the whole arm consistently, position before
+    #: orientation, instead of leaving slow joints behind.
+    ik_rate_bound: float = 0.0
     #: proportional: speed per angle delta, 1/s.
     proportional_gain: float = 4.0
     #: proportional: derivative gain on the angle delta, s (0: a P speed controller).
     proportional_kd: float = 0.0
 
     def check(self) -> None:
+        if not self.ik_rate_bound >= 0.0:
+            raise Invalid("ik_rate_bound", self.ik_rate_bound, "a factor >= 0 (0: off)")
         check_positive("fade_s", self.fade_s, "a fade time > 0 s")
         check_positive("return_tolerance_rad", self.return_tolerance_rad, "a tolerance > 0 rad")
         if not self.feedforward_damping >= 0.0:
@@ -152,6 +160,7 @@ class Controller:
         predictor_cfg: PredictorConfig,
         params: CompensationParams,
         command_dt: float,
+        compensation_dt: float = 0.02,
     ) -> None:
         self.kin = kin
         self.limits = limits
@@ -160,6 +169,8 @@ class Controller:
         self.predictor: Predictor = make_predictor(predictor_cfg)
         self.scorer = ResidualScorer(params.residual_window_s)
         self.compensator = Compensator(vehicleMarm)
+        self._vmax = np.array([lim.velocity for lim in limits])
+        self.compensation_dt = compensation_dt
         self.trajectory = JointTrajectory(
             limits, command_dt, synchronized=params.synchronized_output
         )
@@ -167,6 +178,7 @@ class Controller:
         self.nav_dropped = 0
         # Latest-value handoffs.
         self.prediction: Prediction | None = None
+        self._pred_se3: tuple[Prediction, pin.SE3] | None = None
         self._jump: tuple[float, ...] | None = None  # prediction change being blended in
         self._jump_t = 0.0
         self.target: IkTarget | None = None
@@ -250,9 +262,12 @@ class Controller:
     def predicted_vehicle(self) -> pin.SE3 | None:
         if self._frozen_pred is not None:
             return self._frozen_pred
-        if self.prediction is None:
+        pred = self.prediction
+        if pred is None:
             return None
-        return pose6_to_se3(self.prediction.pose)
+        if self._pred_se3 is None or self._pred_se3[0] is not pred:
+            self._pred_se3 = (pred, pose6_to_se3(pred.pose))  # once per prediction
+        return self._pred_se3[1]
 
     def engage(self, now: float, q_now: FloatArray, v_now: FloatArray, hold: bool) -> bool:
         """Latch ``P_0`` with zero offset and start tracking from the arm's state.
@@ -296,7 +311,19 @@ class Controller:
         self._frozen_pred = None
 
     # ------------------------------------------------------------ compensation
-    def compensation_tick(self, now: float, master_q: FloatArray | None, nav_fresh: bool) -> None:
+    def compensation_tick(
+        self,
+        now: float,
+        master_q: FloatArray | None,
+        nav_fresh: bool,
+        master_v: FloatArray | None = None,
+    ) -> None:
+        """IK target for the latest prediction and master pose.
+
+        ``master_v`` is the master arm's joint velocity: the operator's own
+        motion is fed forward as well, so the output does not lag the master
+        while compensating (the vehicle part comes from the prediction).
+        """
         if not self.engaged:
             return
         self._track_navigation(now, nav_fresh)
@@ -315,7 +342,11 @@ class Controller:
             goal = self.compensator.target(pred, reference, s)
         seed = self._q_seed if self._q_seed is not None else master_q
         assert seed is not None
-        result = self.kin.solve(goal, seed)
+        if self.params.ik_rate_bound > 0.0 and self._q_seed is not None:
+            reach = self._vmax * (self.params.ik_rate_bound * self.compensation_dt)
+            result = self.kin.solve(goal, seed, lower=seed - reach, upper=seed + reach)
+        else:
+            result = self.kin.solve(goal, seed)
         self.last_ik = result
         self.ik_iterations.append(result.iterations)
         if result.saturated:
@@ -324,15 +355,20 @@ class Controller:
             self.ik_not_converged += 1
         self._q_seed = result.q
         v = a = (0.0,) * len(self.limits)
-        if self.params.feedforward and pred is not None and s > 0.0 and self.prediction:
-            v, a = self._feedforward(pred, reference, s, result.q)
+        if self.params.feedforward:
+            if self._hold_pose is not None:
+                master_v = None  # holding: the master's motion is not followed
+            if pred is not None and s > 0.0 and self.prediction:
+                v, a = self._feedforward(pred, reference, s, result.q, goal, master_q, master_v)
+            elif master_v is not None:
+                v = tuple(master_v.tolist())  # target == master: joint for joint
         # The target belongs to the instant its prediction was made for (the
         # predictor runs on its own timer); the output task extrapolates from there.
         t_target = now
         if self.prediction is not None and self._frozen_pred is None:
             t_target = self.prediction.t - self.predictor.lookahead_s
         self.target = IkTarget(
-            t_target, tuple(float(x) for x in result.q), v, a, result.saturated, result.converged
+            t_target, tuple(result.q.tolist()), v, a, result.saturated, result.converged
         )
 
     def _track_navigation(self, now: float, nav_fresh: bool) -> None:
@@ -359,19 +395,35 @@ class Controller:
             self.blend.fade_to(1.0, now, self.params.fade_s)
 
     def _feedforward(
-        self, pred: pin.SE3, reference: pin.SE3, s: float, q: FloatArray
+        self,
+        pred: pin.SE3,
+        reference: pin.SE3,
+        s: float,
+        q: FloatArray,
+        goal: pin.SE3,
+        master_q: FloatArray | None,
+        master_v: FloatArray | None,
     ) -> tuple[tuple[float, ...], tuple[float, ...]]:
         assert self.prediction is not None
         twist = self.compensator.target_twist(pred, self.prediction.velocity, reference, s)
+        if master_v is not None and master_q is not None:
+            # The master tool's own twist, carried through the (momentarily
+            # constant) correction: target = C·master, so v_t = R_C·v_m, ω_t = R_C·ω_m.
+            tw = self.kin.jacobian(master_q) @ master_v
+            R_C = np.asarray(goal.rotation) @ np.asarray(reference.rotation).T
+            twist = twist + np.concatenate((R_C @ tw[0:3], R_C @ tw[3:6]))
+        J = self.kin.jacobian(q)
+        damping = self.params.feedforward_damping
+        if self.params.output == "proportional":
+            # The speed controller takes a velocity only: no acceleration to map.
+            qd = damped_pinv_apply(J, twist, damping)
+            return tuple(qd.tolist()), (0.0,) * len(self.limits)
         # The twist is linear in the vehicle rate (for a constant master pose), so the
         # same map applied to the predicted acceleration gives the target's
         # acceleration up to the (small) quadratic terms.
         accel = self.compensator.target_twist(pred, self.prediction.accel, reference, s)
-        J = self.kin.jacobian(q)
-        lam2 = self.params.feedforward_damping**2
-        JJt = J @ J.T + lam2 * np.eye(6)
-        qd = J.T @ np.linalg.solve(JJt, np.column_stack((twist, accel)))
-        return tuple(float(x) for x in qd[:, 0]), tuple(float(x) for x in qd[:, 1])
+        both = damped_pinv_apply(J, np.column_stack((twist, accel)), damping)
+        return tuple(both[:, 0].tolist()), tuple(both[:, 1].tolist())
 
     # ------------------------------------------------------------------ output
     def output_tick(self, now: float) -> TrajectoryStep:

@@ -138,6 +138,7 @@ class Daemon:
             cfg.predictor,
             cfg.compensation,
             1.0 / cfg.tasks.command_hz,
+            1.0 / cfg.tasks.compensation_hz,
         )
         # compensated -> bypass: converging on the master before passing it through.
         self.returning = False
@@ -513,7 +514,11 @@ class Daemon:
         self.controller.predictor_tick(now, not self.stale("nav", now))
 
     def compensation_tick(self, now: float) -> None:
-        self.controller.compensation_tick(now, self.master_vector(), not self.stale("nav", now))
+        master = self.master_vector()
+        fresh = master is not None and not self.stale("master", now)
+        self.controller.compensation_tick(
+            now, master, not self.stale("nav", now), self._master_vel if fresh else None
+        )
 
     def tasks(self) -> dict[str, Any]:
         """Periodic tasks on independent timers: name -> tick function."""

@@ -283,3 +283,40 @@ async def test_master_switch_ignored_unless_configured(channel_prefix: str) -> N
         h.peer.send("arm", "master_aux", [0.02, 1.0, 1.0])
         await run.step(1)
         assert h.daemon.mode == Mode.BYPASS
+
+
+async def test_master_motion_and_compensation_add(channel_prefix: str) -> None:
+    """The operator keeps moving the master while compensated: the tool follows the
+    master's pose held in the world (not in the vehicle), without lagging it."""
+    async with Harness(load_test_config(), channel_prefix) as h:
+        run = Run(h, vehicle_6dof)
+        t_engage = await engage(run)
+        la = h.daemon.controller.predictor.lookahead_s
+        errs = []
+        for k in range(2000):
+            t = run.t
+            # A slow sweep of azimuth and elbow by the operator.
+            run.master = (
+                0.06 * math.sin(0.5 * (t - t_engage)),
+                0.5,
+                -0.7 + 0.04 * math.sin(0.4 * (t - t_engage)),
+                0.0,
+                0.7,
+                0.0,
+            )
+            await run.step()
+            if k > 500:
+                tc, qc = run.samples[-1]
+                # Where the master's pose is meant to be in the world: latched frame.
+                d = h.daemon
+                m = d.cfg.arm.mount
+                vMa = pose6_to_se3((*m.xyz, *m.rpy))
+                latched = d.controller.compensator.latched
+                assert latched is not None
+                want = np.asarray((latched * vMa * d.kin.fk(np.array(run.master))).translation)
+                errs.append(run.world_tool(tc, qc, la) - want)
+        e = np.array(errs)
+        rms = np.sqrt((e**2).mean(axis=0))
+        print("master+vehicle: world deviation from the master's world pose, RMS cm", rms * 100)
+        # 5 mm: without the master feed-forward the output lags the sweep (~7 mm here).
+        assert (rms < 0.005).all(), rms
