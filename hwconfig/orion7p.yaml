@@ -66,3 +66,8 @@ compensation:
   output: proportional
   proportional_gain: 2.0
   feedforward: true
+  # Each IK solve may move the joints only as far as their velocity limits
+  # allow in one compensation cycle: a target faster than the arm saturates the
+  # whole arm, position before orientation (20/20/0 cm @ 10 cm/s: 11.8/7.1/5.7
+  # -> 6.5/2.8/1.2 cm RMS), and costs nothing where the arm keeps up.
+  ik_rate_bound: 1.0

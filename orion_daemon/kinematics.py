@@ -47,6 +47,20 @@ except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy
     _solve_vec = np.linalg.solve  # type: ignore[assignment]
     _solve_mat = np.linalg.solve  # type: ignore[assignment]
 
+_EYE6 = np.eye(6)
+
+
+def damped_pinv_apply(J: FloatArray, rhs: FloatArray, damping: float) -> FloatArray:
+    """``Jᵀ (J Jᵀ + λ² I)⁻¹ rhs``: the damped least-squares map of task rates to joints.
+
+    ``rhs`` is a 6-vector or a 6×k matrix (several right-hand sides at once).
+    """
+    JJt = J @ J.T + (damping * damping) * _EYE6
+    if rhs.ndim == 1:
+        return J.T @ _solve_vec(JJt, rhs)
+    return J.T @ _solve_mat(JJt, rhs)
+
+
 #: Regularisation of the position null-space projector. The step itself is damped
 #: by ``IkParams.damping``; the projector must stay (almost) exact, or orientation
 #: leaks into the position task at an unreachable target.
@@ -327,14 +341,37 @@ class ArmKinematics:
         )
         return np.array(J, dtype=np.float64)
 
-    def solve(self, target: pin.SE3, q_seed: npt.ArrayLike) -> IkResult:
+    def solve(
+        self,
+        target: pin.SE3,
+        q_seed: npt.ArrayLike,
+        *,
+        lower: FloatArray | None = None,
+        upper: FloatArray | None = None,
+    ) -> IkResult:
         """Joint angles that put the tool at ``target`` (``armMtool``), from ``q_seed``.
 
         Warm-started damped least squares; see the module docstring for the
         priorities. If that cannot meet the target and ``branch_search`` is on,
         the closed-form branches are tried as seeds; the first that converges
         wins, otherwise the local result (closest reachable pose) is returned.
+
+        ``lower``/``upper`` narrow the joint limits for this solve only (e.g. to
+        what the joints can reach within one cycle at their velocity limits):
+        the result is then the closest pose inside that box, position first.
         """
+        if lower is None and upper is None:
+            return self._solve(target, q_seed)
+        full = (self._lo, self._hi)
+        lo = full[0] if lower is None else np.maximum(full[0], lower)
+        hi = full[1] if upper is None else np.minimum(full[1], upper)
+        self._lo, self._hi = lo, np.maximum(hi, lo)
+        try:
+            return self._solve(target, q_seed)
+        finally:
+            self._lo, self._hi = full
+
+    def _solve(self, target: pin.SE3, q_seed: npt.ArrayLike) -> IkResult:
         q = np.array(q_seed, dtype=np.float64).reshape(self._nq)
         if not math.isfinite(float(q @ q)):
             q = np.where(np.isfinite(q), q, self._mid)

@@ -398,3 +398,24 @@ def test_se3_error() -> None:
     pos, rot = se3_error(a, b)
     assert pos == pytest.approx(0.5)
     assert rot == pytest.approx(0.3)
+
+
+def test_per_call_bounds_narrow_one_solve_only(arm: ArmKinematics) -> None:
+    """A rate-bounded solve stays in its box and leaves the arm's limits as they were."""
+    q0 = np.array([0.0, 0.5, -0.7, 0.0, 0.7, 0.0])
+    target = arm.fk(q0 + np.array([0.2, -0.1, 0.15, 0.1, -0.1, 0.05]))  # far for one cycle
+    reach = np.full(6, 0.01)
+    lo_before, hi_before = arm.lower, arm.upper
+    bounded = arm.solve(target, q0, lower=q0 - reach, upper=q0 + reach)
+    assert np.all(bounded.q >= q0 - reach - 1e-12)
+    assert np.all(bounded.q <= q0 + reach + 1e-12)
+    assert bounded.saturated
+    assert not bounded.converged
+    # Closer to the target than the seed: the box is used, not just the seed returned.
+    assert bounded.position_error_m < float(
+        np.linalg.norm(target.translation - arm.fk(q0).translation)
+    )
+    np.testing.assert_array_equal(arm.lower, lo_before)
+    np.testing.assert_array_equal(arm.upper, hi_before)
+    free = arm.solve(target, q0)
+    assert free.converged
