@@ -59,6 +59,26 @@ class EdgeStats:
         return sum(self.rejected.values())
 
 
+def open_buses(configs: Mapping[str, BusConfig]) -> dict[str, can.BusABC]:
+    """Open one python-can bus per config; on any failure close those opened, raise BusError."""
+    buses: dict[str, can.BusABC] = {}
+    for name, bc in configs.items():
+        try:
+            buses[name] = can.Bus(
+                interface=bc.interface,
+                channel=bc.channel,
+                bitrate=bc.bitrate,
+                receive_own_messages=False,
+            )
+        except Exception as exc:  # python-can raises many types for an absent interface
+            for bus in buses.values():
+                bus.shutdown()
+            raise BusError(
+                f"bus {name!r}: cannot open {bc.interface} channel {bc.channel!r}: {exc}"
+            ) from exc
+    return buses
+
+
 class _Listener(can.Listener):
     def __init__(self, edge: CanEdge, bus: str) -> None:
         self._edge = edge
@@ -107,20 +127,7 @@ class CanEdge:
     # --------------------------------------------------------------- lifecycle
     def open(self) -> None:
         """Open every configured bus; any failure closes what was opened and raises BusError."""
-        for name, bc in self._cfg.items():
-            try:
-                bus = can.Bus(
-                    interface=bc.interface,
-                    channel=bc.channel,
-                    bitrate=bc.bitrate,
-                    receive_own_messages=False,
-                )
-            except Exception as exc:  # python-can raises many types for an absent interface
-                self.close()
-                raise BusError(
-                    f"bus {name!r}: cannot open {bc.interface} channel {bc.channel!r}: {exc}"
-                ) from exc
-            self._buses[name] = bus
+        self._buses = open_buses(self._cfg)
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         """Start receiving through a Notifier per bus on ``loop``."""
@@ -431,20 +438,7 @@ class BusTap:
 
     def open(self) -> None:
         """Open every bus; any failure closes what was opened and raises BusError."""
-        for name, bc in self._cfg.items():
-            try:
-                bus = can.Bus(
-                    interface=bc.interface,
-                    channel=bc.channel,
-                    bitrate=bc.bitrate,
-                    receive_own_messages=False,
-                )
-            except Exception as exc:  # python-can raises many types for an absent interface
-                self.close()
-                raise BusError(
-                    f"bus {name!r}: cannot open {bc.interface} channel {bc.channel!r}: {exc}"
-                ) from exc
-            self._buses[name] = bus
+        self._buses = open_buses(self._cfg)
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         for name, bus in self._buses.items():

@@ -23,7 +23,7 @@ from orion_daemon.codec import Codec, CounterCheck
 from orion_daemon.compensation import pose6_to_se3
 from orion_daemon.config import BusConfig, Config
 from orion_daemon.controller import Controller
-from orion_daemon.kinematics import ArmKinematics, load_arm_model
+from orion_daemon.kinematics import arm_kinematics
 from orion_daemon.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
 from orion_daemon.notify import SystemdNotifier, WatchdogGate
 from orion_daemon.params import ParamRegistry, Tunable
@@ -122,14 +122,7 @@ class Daemon:
         }
         self.nav_samples = 0
         self.started = False
-        model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
-        self.kin = ArmKinematics(
-            model,
-            cfg.arm.tool_frame,
-            [j.min for j in cfg.arm.joints],
-            [j.max for j in cfg.arm.joints],
-            cfg.ik,
-        )
+        self.kin = arm_kinematics(cfg)
         mount = cfg.arm.mount
         self.controller = Controller(
             self.kin,

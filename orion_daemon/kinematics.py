@@ -20,10 +20,14 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+
+if TYPE_CHECKING:
+    from orion_daemon.config import Config
 
 from orion_daemon.errors import ConfigError
 from orion_daemon.schema import Invalid, check_positive
@@ -144,6 +148,18 @@ def se3_error(a: pin.SE3, b: pin.SE3) -> tuple[float, float]:
     # Angle from the trace, clipped against rounding just past ±1.
     c = min(1.0, max(-1.0, 0.5 * (float(np.trace(rot)) - 1.0)))
     return math.sqrt(float(dp @ dp)), math.acos(c)
+
+
+def arm_kinematics(cfg: Config) -> ArmKinematics:
+    """The arm of a hardware configuration: its URDF, joints, limits and IK tuning."""
+    model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
+    return ArmKinematics(
+        model,
+        cfg.arm.tool_frame,
+        [j.min for j in cfg.arm.joints],
+        [j.max for j in cfg.arm.joints],
+        cfg.ik,
+    )
 
 
 def load_arm_model(urdf_path: Path, joint_names: Sequence[str], tool_frame: str) -> pin.Model:

@@ -36,7 +36,7 @@ from orion_daemon.codec import Codec  # noqa: E402
 from orion_daemon.compensation import pose6_to_se3  # noqa: E402
 from orion_daemon.config import Config, load_config  # noqa: E402
 from orion_daemon.controller import Controller  # noqa: E402
-from orion_daemon.kinematics import ArmKinematics, load_arm_model  # noqa: E402
+from orion_daemon.kinematics import arm_kinematics  # noqa: E402
 from orion_daemon.records import MasterArmHalf, NavKind, NavSample  # noqa: E402
 
 Q_MASTER = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)
@@ -70,14 +70,7 @@ def p(xs: list[float], q: float) -> float:
 
 def bench(cfg: Config, kind: Literal["paper", "kalman"], cycles: int) -> dict[str, float]:
     cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, kind=kind))
-    model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
-    kin = ArmKinematics(
-        model,
-        cfg.arm.tool_frame,
-        [j.min for j in cfg.arm.joints],
-        [j.max for j in cfg.arm.joints],
-        cfg.ik,
-    )
+    kin = arm_kinematics(cfg)
     m = cfg.arm.mount
     dt = 1.0 / cfg.tasks.command_hz
     ctl = Controller(

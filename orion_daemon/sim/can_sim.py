@@ -55,7 +55,7 @@ from orion_daemon.codec import Codec, CounterCheck
 from orion_daemon.compensation import pose6_to_se3
 from orion_daemon.config import BusConfig, Config
 from orion_daemon.errors import ConfigError
-from orion_daemon.kinematics import ArmKinematics, IkParams, load_arm_model
+from orion_daemon.kinematics import arm_kinematics
 from orion_daemon.records import CommandAux, CommandHalf, Record, StatusRecord
 from orion_daemon.sim.master import MasterArm
 from orion_daemon.sim.navsensor import NavOutput, NavSensor
@@ -422,14 +422,7 @@ class CanSimulator:
         self.nav: NavSensor = build_nav(scenario, self.seed, self.motion)
         self.master: MasterArm = build_master(scenario)
         self.plant = ArmPlant(plant_params, scenario.master.q0, scenario.master.jaw)
-        model = load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
-        self.kinematics = ArmKinematics(
-            model,
-            cfg.arm.tool_frame,
-            [j.min for j in cfg.arm.joints],
-            [j.max for j in cfg.arm.joints],
-            IkParams(),
-        )
+        self.kinematics = arm_kinematics(cfg)  # forward kinematics only: the ground truth
         mount = cfg.arm.mount
         self.vehicleMarm = pose6_to_se3((*mount.xyz, *mount.rpy))
         self.truth = GroundTruth(self.motion, self.vehicleMarm, self.kinematics)
