@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import json
 import math
-import selectors
 import signal
 import subprocess
 import sys
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -35,6 +32,7 @@ from orion_daemon.sim.master import JointSine
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master, build_nav, load_scenario
 from tests.harness import Peer, load_test_config, virtual_buses
+from tests.procs import read_until
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "tools" / "scenarios"
@@ -318,22 +316,7 @@ async def test_keeps_the_daemon_heartbeat_and_scores_the_tip_online(channel_pref
 
 # ------------------------------------------------------------------------------ as a process
 def _read_json_until(proc: subprocess.Popen[str], event: str, timeout: float = 60.0) -> None:
-    assert proc.stderr is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stderr, selectors.EVENT_READ)
-    deadline = time.monotonic() + timeout
-    seen = []
-    while time.monotonic() < deadline:
-        if not sel.select(timeout=deadline - time.monotonic()):
-            break
-        line = proc.stderr.readline()
-        if not line:
-            break
-        rec = json.loads(line)
-        seen.append(rec.get("event"))
-        if rec.get("event") == event:
-            return
-    raise AssertionError(f"no {event!r} log line within {timeout} s; saw {seen}")
+    read_until(proc, event, timeout)
 
 
 def test_realtime_process_stops_cleanly_on_sigint(tmp_path: Path) -> None:
