@@ -32,7 +32,7 @@ from orion_daemon.sim.master import JointSine
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master, build_nav, load_scenario
 from tests.harness import Peer, load_test_config, virtual_buses
-from tests.procs import read_until
+from tests.procs import close, read_until
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "tools" / "scenarios"
@@ -341,10 +341,4 @@ def test_realtime_process_stops_cleanly_on_sigint(tmp_path: Path) -> None:
         assert header.startswith("t,vehicle_x,")
         assert len(rows) >= 10  # at least the 0.2 s before the progress line, at 100 Hz
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        assert proc.stdout is not None
-        assert proc.stderr is not None
-        proc.stdout.close()
-        proc.stderr.close()
+        close(proc)
