@@ -186,8 +186,12 @@ class Compensator:
         vehicle_rate: Vector,
         armMtool_master: pin.SE3,
         blend: float,
+        target: pin.SE3 | None = None,
     ) -> FloatArray:
         """Velocity of :meth:`target` caused by the vehicle's predicted motion.
+
+        ``target`` may pass the :meth:`target` pose already computed for the same
+        arguments (saves recomputing it at full blend).
 
         ``vehicle_rate`` is the time derivative of the vehicle pose 6-vector:
         world-frame linear velocity, then roll/pitch/yaw rates. The master pose
@@ -205,9 +209,10 @@ class Compensator:
         # Ċ = (−Ad(armMvehicle) ν_b)^ · C: C's spatial twist, in the arm frame.
         nu_body = pin.Motion(R_wv.T @ v_world, R_wv.T @ w_world)
         nu_C = self._armMvehicle.act(nu_body)
-        C = self.correction(worldMvehicle_pred)
         if blend >= 1.0:
-            p = (C * armMtool_master).translation
+            if target is None:
+                target = self.correction(worldMvehicle_pred) * armMtool_master
+            p = target.translation
             v = nu_C.linear
             w = nu_C.angular
             # Velocity of the tool point: v_origin + ω × p, negated with the twist.
@@ -223,6 +228,7 @@ class Compensator:
                 ],
                 dtype=np.float64,
             )
+        C = self.correction(worldMvehicle_pred)
         # Blended, D = exp6(s·ξ), ξ = log6(C): D's body twist is
         # Jexp6(s·ξ) · s · Jlog6(C) · (C's body twist).
         s = float(blend)

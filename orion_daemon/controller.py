@@ -405,7 +405,9 @@ class Controller:
         master_v: FloatArray | None,
     ) -> tuple[tuple[float, ...], tuple[float, ...]]:
         assert self.prediction is not None
-        twist = self.compensator.target_twist(pred, self.prediction.velocity, reference, s)
+        twist = self.compensator.target_twist(
+            pred, self.prediction.velocity, reference, s, target=goal
+        )
         if master_v is not None and master_q is not None:
             # The master tool's own twist, carried through the (momentarily
             # constant) correction: target = C·master, so v_t = R_C·v_m, ω_t = R_C·ω_m.
