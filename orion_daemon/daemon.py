@@ -138,6 +138,7 @@ class Daemon:
         self._master_prev: tuple[float, np.ndarray] | None = None  # (t, q) for a velocity
         self._master_vel = np.zeros(6)
         self._trajectory_errors_at_beat = 0
+        self._bus_errors_at_beat = 0
         self._params = ParamRegistry()
         self._register_params()
         # systemd: READY once running, STATUS on mode changes, WATCHDOG only from
@@ -181,6 +182,10 @@ class Daemon:
             self.last_input_t["feedback"] = rec.t
             self.feedback_jaw = rec.jaw
             self.arm_fault = rec.arm_fault
+            if rec.arm_fault and self.mode != Mode.FAULT:
+                # The arm's own controller is in fault: stop planning motion for it
+                # (a planned stop, then hold) until an operator resets.
+                self.latch_fault(f"arm reports fault bits {rec.arm_fault:#x}")
         elif isinstance(rec, NavSample):
             self.last_input_t["nav"] = rec.t
             self.nav_samples += 1
@@ -316,6 +321,8 @@ class Daemon:
             bits |= Status.INPUT_REJECTED
         if self.edge.stats.tx_errors:
             bits |= Status.TX_ERROR
+        if self.edge.stats.bus_errors != self._bus_errors_at_beat:
+            bits |= Status.BUS_ERROR
         if self.arm_fault:
             bits |= Status.ARM_FAULT
         if self.mode == Mode.FAULT:
@@ -355,6 +362,7 @@ class Daemon:
         self.edge.send(self.cfg.can.status.bus, frame_id, payload)
         self._rejects_at_last_beat = rejects
         self._trajectory_errors_at_beat = self.controller.trajectory_errors
+        self._bus_errors_at_beat = self.edge.stats.bus_errors
         self._beat_bits = Status(0)
 
     def _age_field(self, stream: str, now: float) -> float:
@@ -419,17 +427,6 @@ class Daemon:
             if not self.controller.predictor.ready or self.controller.prediction is None:
                 return "predictor not ready (too few navigation fixes)"
         return None
-
-    def _output_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where the commands are now, and how fast they move (for a bumpless start)."""
-        q = np.array(self._ensure_command(), dtype=np.float64)
-        step = self.controller.last_step
-        if self.mode != Mode.BYPASS and step is not None:
-            return np.array(step.q), np.array(step.v)
-        if self.controller.engaged or self.returning:
-            st = self.controller.trajectory.state
-            return np.array(st[0]), np.array(st[1])
-        return q, self._master_vel.copy()
 
     def on_mode_change(self, previous: Mode, target: Mode) -> None:
         """Entry actions: every one starts from the output's current state (bumpless)."""

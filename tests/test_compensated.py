@@ -320,3 +320,26 @@ async def test_master_motion_and_compensation_add(channel_prefix: str) -> None:
         print("master+vehicle: world deviation from the master's world pose, RMS cm", rms * 100)
         # 5 mm: without the master feed-forward the output lags the sweep (~7 mm here).
         assert (rms < 0.005).all(), rms
+
+
+async def test_arm_fault_latches_a_fault_and_needs_a_reset(channel_prefix: str) -> None:
+    async with Harness(load_test_config(), channel_prefix) as h:
+        run = Run(h, vehicle_6dof)
+        await engage(run)
+        await run.step(100)
+        h.peer.send("arm", "feedback_aux", [0.02, 4.0])  # the arm's controller: fault bit 2
+        await run.step(1)
+        assert h.daemon.mode == Mode.FAULT
+        assert h.daemon.fault_reason == "arm reports fault bits 0x4"
+        await run.step(300)  # a planned stop, then the position is held
+        last = [s[1] for s in run.samples[-50:]]
+        assert np.abs(last[-1] - last[0]).max() < 1e-9
+        assert run.beats[-1].faults & Status.FAULT_LATCHED
+        assert run.beats[-1].faults & Status.ARM_FAULT
+        refused = h.daemon.reset_fault()
+        assert not refused.ok
+        assert refused.message == "the arm still reports fault bits 0x4"
+        h.peer.send("arm", "feedback_aux", [0.02, 0.0])
+        await run.step(1)
+        assert h.daemon.reset_fault().ok
+        assert h.daemon.snapshot()["mode"] == "hold"
