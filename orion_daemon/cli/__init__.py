@@ -1,10 +1,11 @@
 """``orionctl``: the operator's command line for a running orion-daemon.
 
 One module per subcommand (``status``, ``mode``, ``watch``, ``param``,
-``reset``, ``relatch``), each with ``add_subparser(subparsers)`` setting a
-``func(args, ctx) -> exit code``; :mod:`orion_daemon.cli.main` discovers them.
-This package imports only the standard library, so the CLI starts quickly and
-runs on a machine without the daemon's numerical stack.
+``reset``, ``relatch``, ``record``), each with ``add_subparser(subparsers)``
+setting a ``func(args, ctx) -> exit code``; :mod:`orion_daemon.cli.main`
+discovers them. The socket commands import only the standard library, so they
+start quickly and run on a machine without the daemon's numerical stack;
+``record`` opens the CAN buses itself and imports the daemon's edge when run.
 """
 
 from __future__ import annotations
