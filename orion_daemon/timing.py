@@ -41,14 +41,24 @@ class Histogram:
                 return _EDGES_S[i] if i < len(_EDGES_S) else self.max
         return self.max
 
-    def summary_us(self) -> dict[str, float]:
+    def summary_us(self) -> dict[str, object]:
         return {
             "n": self.n,
             "mean_us": round(1e6 * self.total / self.n, 1) if self.n else 0.0,
             "p50_us": round(1e6 * self.quantile(0.5), 1),
             "p99_us": round(1e6 * self.quantile(0.99), 1),
             "max_us": round(1e6 * self.max, 1),
+            "histogram_us": self.buckets_us(),
         }
+
+    def buckets_us(self) -> list[tuple[float, int]]:
+        """Non-empty buckets as ``(upper edge µs, count)``; the overflow's edge is the max."""
+        out = []
+        for i, c in enumerate(self.counts):
+            if c:
+                edge = _EDGES_S[i] if i < len(_EDGES_S) else self.max
+                out.append((round(1e6 * edge, 1), c))
+        return out
 
 
 @dataclass

@@ -230,3 +230,17 @@ async def test_notifier_path_in_real_time(channel_prefix: str) -> None:
         peer.close()
     assert not daemon.edge.is_open
     assert math.isfinite(daemon.edge.stats.rx_latency_s)
+
+
+def test_task_histograms_are_plain_json() -> None:
+    import json
+
+    from orion_daemon.timing import Histogram
+
+    h = Histogram()
+    for x in (3e-6, 5e-6, 5e-6, 9e-5, 20.0):
+        h.add(x)
+    summary = json.loads(json.dumps(h.summary_us(), allow_nan=False))
+    assert summary["histogram_us"] == [[3.2, 1], [5.0, 2], [100.0, 1], [20000000.0, 1]]
+    assert summary["p50_us"] == 5.0
+    assert sum(c for _, c in summary["histogram_us"]) == summary["n"] == 5
