@@ -632,6 +632,27 @@ class Daemon:
                 kind=bool,
             )
         )
+        reg.register(
+            Tunable(
+                "proportional_gain",
+                "output stage: joint speed per angle delta (proportional output)",
+                lambda: ctl.params.proportional_gain,
+                lambda v: set_comp(proportional_gain=v),
+                low=0.1,
+                high=20.0,
+                unit="1/s",
+            )
+        )
+        reg.register(
+            Tunable(
+                "ik_rate_bound",
+                "IK step bound, in compensation cycles at the joint velocity limits (0: off)",
+                lambda: ctl.params.ik_rate_bound,
+                lambda v: set_comp(ik_rate_bound=v),
+                low=0.0,
+                high=10.0,
+            )
+        )
 
     async def run(
         self,

@@ -343,3 +343,22 @@ async def test_arm_fault_latches_a_fault_and_needs_a_reset(channel_prefix: str) 
         await run.step(1)
         assert h.daemon.reset_fault().ok
         assert h.daemon.snapshot()["mode"] == "hold"
+
+
+async def test_tunables_are_validated_and_reach_the_controller(channel_prefix: str) -> None:
+    async with Harness(load_test_config(), channel_prefix) as h:
+        params = h.daemon.params()
+        assert params.set("proportional_gain", 3.5) == 3.5
+        assert h.daemon.controller.params.proportional_gain == 3.5
+        with pytest.raises(ValueError, match=r"proportional_gain: got 50, expected a number in"):
+            params.set("proportional_gain", 50)
+        assert h.daemon.controller.params.proportional_gain == 3.5  # nothing changed
+        params.set("mu", 0.8)
+        assert h.daemon.controller.predictor_cfg.paper.mu == 0.8
+        with pytest.raises(ValueError, match="no such parameter"):
+            params.set("gain", 1.0)
+        run = Run(h, vehicle_6dof)
+        await engage(run)
+        with pytest.raises(ValueError, match="cannot switch while compensating"):
+            params.set("predictor", "paper")
+        assert params.get("predictor") == "kalman"
