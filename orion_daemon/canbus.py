@@ -79,6 +79,30 @@ def open_buses(configs: Mapping[str, BusConfig]) -> dict[str, can.BusABC]:
     return buses
 
 
+def drain_buses(
+    buses: Mapping[str, can.BusABC],
+    handle: Callable[[str, can.Message], None],
+    on_error: Callable[[str, BaseException], None],
+) -> int:
+    """Hand every frame waiting on ``buses`` to ``handle`` without blocking; count them.
+
+    A bus whose receive fails is reported to ``on_error`` and left for the next call.
+    """
+    n = 0
+    for name, bus in buses.items():
+        while True:
+            try:
+                msg = bus.recv(0)
+            except Exception as exc:  # a receive error must not stop the other buses
+                on_error(name, exc)
+                break
+            if msg is None:
+                break
+            handle(name, msg)
+            n += 1
+    return n
+
+
 class _Listener(can.Listener):
     def __init__(self, edge: CanEdge, bus: str) -> None:
         self._edge = edge
@@ -152,19 +176,7 @@ class CanEdge:
 
     def pump(self) -> int:
         """Drain every bus synchronously (virtual time); returns frames handled."""
-        n = 0
-        for name, bus in self._buses.items():
-            while True:
-                try:
-                    msg = bus.recv(0)
-                except Exception as exc:
-                    self.note_bus_error(name, exc)
-                    break
-                if msg is None:
-                    break
-                self.handle_message(name, msg)
-                n += 1
-        return n
+        return drain_buses(self._buses, self.handle_message, self.note_bus_error)
 
     def close(self) -> None:
         """Stop reception and shut every bus down; safe to call twice."""
@@ -448,19 +460,7 @@ class BusTap:
 
     def pump(self) -> int:
         """Drain every bus synchronously (virtual time); returns frames handled."""
-        n = 0
-        for name, bus in self._buses.items():
-            while True:
-                try:
-                    msg = bus.recv(0)
-                except Exception as exc:
-                    self.note_error(name, exc)
-                    break
-                if msg is None:
-                    break
-                self.handle(name, msg)
-                n += 1
-        return n
+        return drain_buses(self._buses, self.handle, self.note_error)
 
     def handle(self, bus: str, msg: can.Message) -> None:
         if self._stamp is not None:
