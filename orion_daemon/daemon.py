@@ -538,121 +538,44 @@ class Daemon:
         def set_comp(**changes: Any) -> None:
             ctl.params = dataclasses.replace(ctl.params, **changes)
 
-        reg.register(
-            Tunable(
-                "predictor",
-                "vehicle-motion predictor",
-                lambda: ctl.predictor_cfg.kind,
-                set_predictor,
-                kind=str,
-                choices=("paper", "kalman"),
-            )
-        )
-        reg.register(
-            Tunable(
-                "mu",
-                "paper predictor: velocity term weight μ",
-                lambda: ctl.predictor_cfg.paper.mu,
-                lambda v: ctl.set_paper_params(mu=v),
-                low=0.0,
-                high=5.0,
-            )
-        )
-        reg.register(
-            Tunable(
-                "lam",
-                "paper predictor: acceleration term weight λ",
-                lambda: ctl.predictor_cfg.paper.lam,
-                lambda v: ctl.set_paper_params(lam=v),
-                low=0.0,
-                high=5.0,
-            )
-        )
-        reg.register(
-            Tunable(
-                "paper_horizon_s",
-                "paper predictor: prediction horizon Δt",
-                lambda: ctl.predictor_cfg.paper.horizon_s,
-                lambda v: ctl.set_paper_params(horizon_s=v),
-                low=0.0,
-                high=3.0,
-                unit="s",
-            )
-        )
-        reg.register(
-            Tunable(
-                "kalman_horizon_s",
-                "kalman predictor: prediction horizon",
-                lambda: ctl.predictor_cfg.kalman.horizon_s,
-                lambda v: set_kalman(horizon_s=v),
-                low=0.0,
-                high=3.0,
-                unit="s",
-            )
-        )
-        reg.register(
-            Tunable(
-                "kalman_latency_s",
-                "kalman predictor: command latency",
-                lambda: ctl.predictor_cfg.kalman.latency_s,
-                lambda v: set_kalman(latency_s=v),
-                low=0.0,
-                high=1.0,
-                unit="s",
-            )
-        )
-        reg.register(
-            Tunable(
-                "fade_s",
-                "compensation fade time on navigation loss/return",
-                lambda: ctl.params.fade_s,
-                lambda v: set_comp(fade_s=v),
-                low=0.05,
-                high=10.0,
-                unit="s",
-            )
-        )
-        reg.register(
-            Tunable(
-                "return_tolerance_rad",
-                "compensated->bypass hand-over tolerance",
-                lambda: ctl.params.return_tolerance_rad,
-                lambda v: set_comp(return_tolerance_rad=v),
-                low=1e-4,
-                high=0.05,
-                unit="rad",
-            )
-        )
-        reg.register(
-            Tunable(
-                "feedforward",
-                "velocity/acceleration feed-forward through J⁺",
-                lambda: ctl.params.feedforward,
-                lambda v: set_comp(feedforward=v),
-                kind=bool,
-            )
-        )
-        reg.register(
-            Tunable(
-                "proportional_gain",
-                "output stage: joint speed per angle delta (proportional output)",
-                lambda: ctl.params.proportional_gain,
-                lambda v: set_comp(proportional_gain=v),
-                low=0.1,
-                high=20.0,
-                unit="1/s",
-            )
-        )
-        reg.register(
-            Tunable(
-                "ik_rate_bound",
-                "IK step bound, in compensation cycles at the joint velocity limits (0: off)",
-                lambda: ctl.params.ik_rate_bound,
-                lambda v: set_comp(ik_rate_bound=v),
-                low=0.0,
-                high=10.0,
-            )
-        )
+        paper = ctl.set_paper_params
+        table: list[tuple[str, str, Callable[[], Any], Callable[[Any], None], dict[str, Any]]] = [
+            ("predictor", "vehicle-motion predictor", lambda: ctl.predictor_cfg.kind,
+             set_predictor, {"kind": str, "choices": ("paper", "kalman")}),
+            ("mu", "paper predictor: velocity term weight μ", lambda: ctl.predictor_cfg.paper.mu,
+             lambda v: paper(mu=v), {"low": 0.0, "high": 5.0}),
+            ("lam", "paper predictor: acceleration term weight λ",
+             lambda: ctl.predictor_cfg.paper.lam, lambda v: paper(lam=v),
+             {"low": -5.0, "high": 5.0}),
+            ("paper_horizon_s", "paper predictor: prediction horizon Δt",
+             lambda: ctl.predictor_cfg.paper.horizon_s, lambda v: paper(horizon_s=v),
+             {"low": 0.0, "high": 3.0, "unit": "s"}),
+            ("kalman_horizon_s", "kalman predictor: prediction horizon",
+             lambda: ctl.predictor_cfg.kalman.horizon_s, lambda v: set_kalman(horizon_s=v),
+             {"low": 0.0, "high": 3.0, "unit": "s"}),
+            ("kalman_latency_s", "kalman predictor: command latency",
+             lambda: ctl.predictor_cfg.kalman.latency_s, lambda v: set_kalman(latency_s=v),
+             {"low": 0.0, "high": 1.0, "unit": "s"}),
+            ("fade_s", "compensation fade time on navigation loss/return",
+             lambda: ctl.params.fade_s, lambda v: set_comp(fade_s=v),
+             {"low": 0.05, "high": 10.0, "unit": "s"}),
+            ("return_tolerance_rad", "compensated->bypass hand-over tolerance",
+             lambda: ctl.params.return_tolerance_rad,
+             lambda v: set_comp(return_tolerance_rad=v),
+             {"low": 1e-4, "high": 0.05, "unit": "rad"}),
+            ("feedforward", "velocity/acceleration feed-forward through J⁺",
+             lambda: ctl.params.feedforward, lambda v: set_comp(feedforward=v),
+             {"kind": bool}),
+            ("proportional_gain", "output stage: joint speed per angle delta (proportional output)",
+             lambda: ctl.params.proportional_gain, lambda v: set_comp(proportional_gain=v),
+             {"low": 0.1, "high": 20.0, "unit": "1/s"}),
+            ("ik_rate_bound",
+             "IK step bound, in compensation cycles at the joint velocity limits (0: off)",
+             lambda: ctl.params.ik_rate_bound, lambda v: set_comp(ik_rate_bound=v),
+             {"low": 0.0, "high": 10.0}),
+        ]  # fmt: skip
+        for name, doc, get, apply, options in table:
+            reg.register(Tunable(name, doc, get, apply, **options))
 
     async def run(
         self,
