@@ -212,19 +212,19 @@ class Compensator:
         if blend >= 1.0:
             if target is None:
                 target = self.correction(worldMvehicle_pred) * armMtool_master
-            p = target.translation
-            v = nu_C.linear
-            w = nu_C.angular
+            px, py, pz = target.translation.tolist()
+            vx, vy, vz = nu_C.linear.tolist()
+            wx, wy, wz = nu_C.angular.tolist()
             # Velocity of the tool point: v_origin + ω × p, negated with the twist.
-            # (Written out: np.cross costs more than the whole rest of the cycle.)
-            return -np.array(
+            # (Written out on floats: np.cross costs more than the rest of the cycle.)
+            return np.array(
                 [
-                    v[0] + w[1] * p[2] - w[2] * p[1],
-                    v[1] + w[2] * p[0] - w[0] * p[2],
-                    v[2] + w[0] * p[1] - w[1] * p[0],
-                    w[0],
-                    w[1],
-                    w[2],
+                    -(vx + wy * pz - wz * py),
+                    -(vy + wz * px - wx * pz),
+                    -(vz + wx * py - wy * px),
+                    -wx,
+                    -wy,
+                    -wz,
                 ],
                 dtype=np.float64,
             )

@@ -179,6 +179,7 @@ class Controller:
         # Latest-value handoffs.
         self.prediction: Prediction | None = None
         self._pred_se3: tuple[Prediction, pin.SE3] | None = None
+        self._master_fk: tuple[bytes, pin.SE3] | None = None
         self._jump: tuple[float, ...] | None = None  # prediction change being blended in
         self._jump_t = 0.0
         self.target: IkTarget | None = None
@@ -331,7 +332,7 @@ class Controller:
         if self._hold_pose is not None:
             reference = self._hold_pose
         elif master_q is not None:
-            reference = self.kin.fk(master_q)
+            reference = self._master_pose(master_q)
         else:
             return  # no master: the output task keeps the last target
         s = self.blend.value(now)
@@ -370,6 +371,13 @@ class Controller:
         self.target = IkTarget(
             t_target, tuple(result.q.tolist()), v, a, result.saturated, result.converged
         )
+
+    def _master_pose(self, master_q: FloatArray) -> pin.SE3:
+        """FK of the master, recomputed only when the master moved (it often stands still)."""
+        key = master_q.tobytes()
+        if self._master_fk is None or self._master_fk[0] != key:
+            self._master_fk = (key, self.kin.fk(master_q))
+        return self._master_fk[1]
 
     def _track_navigation(self, now: float, nav_fresh: bool) -> None:
         if self.nav_ok and not nav_fresh:
