@@ -317,6 +317,17 @@ def _finite(sample: NavSample) -> bool:
     return isfinite(sample.t) and all(isfinite(v) for v in sample.values)
 
 
+def _usable(sample: NavSample, stats: PredictorStats) -> bool:
+    """The checks every predictor makes first; a refused sample is counted by reason."""
+    if _malformed(sample):
+        stats.rejected_malformed += 1
+        return False
+    if not _finite(sample):
+        stats.rejected_nonfinite += 1
+        return False
+    return True
+
+
 def _unwrap_near(z: float, reference: float) -> float:
     """The angle equal to ``z`` modulo 2π that is closest to ``reference``."""
     return reference + wrap_angle(z - reference)
@@ -389,11 +400,7 @@ class PaperPredictor:
 
     def update(self, sample: NavSample) -> bool:
         st = self._stats
-        if _malformed(sample):
-            st.rejected_malformed += 1
-            return False
-        if not _finite(sample):
-            st.rejected_nonfinite += 1
+        if not _usable(sample, st):
             return False
         if sample.kind is not NavKind.POSE:
             st.ignored += 1
@@ -808,12 +815,7 @@ class KalmanPredictor:
     # ----------------------------------------------------------------- update
 
     def update(self, sample: NavSample) -> bool:
-        st = self._stats
-        if _malformed(sample):
-            st.rejected_malformed += 1
-            return False
-        if not _finite(sample):
-            st.rejected_nonfinite += 1
+        if not _usable(sample, self._stats):
             return False
         if sample.kind is NavKind.VELOCITY:
             return self._update_velocity(sample)
