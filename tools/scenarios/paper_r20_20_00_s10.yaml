@@ -22,11 +22,15 @@ master:
   # Working pose, not the mock-up's "home" (shoulder +1.57, elbow -1.57, pitch +1.57):
   # home puts elbow and pitch within 0.001 rad of their limits and the tool only
   # 0.62 m out, and a +/-20 cm vehicle box is not reachable from it. This pose puts
-  # the tool at (0.79, 0, -0.61) m in the arm base frame (1.0 m from the base,
-  # tool axis tilted 61 deg below horizontal), Jacobian condition number 6.9, and
+  # the tool at (0.77, 0, -0.74) m in the arm base frame (1.07 m from the base,
+  # tool axis tilted 56 deg below horizontal), Jacobian condition number 6.7, and
   # every corner of a +/-20/20/10 cm box is reachable holding the tool's
-  # orientation with >= 0.38 rad to every joint limit (hwconfig/orion7p.urdf).
-  q0: [0.0, 0.5, -0.7, 0.0, 0.7, 0.0]
+  # orientation with >= 0.32 rad to every joint limit (hwconfig/orion7p.urdf).
+  # Pitch is 1.0 rad, away from the wrist singularity at pitch 0 (roll and wrist
+  # axes aligned): on the 20 cm circles it stays >= 0.52 rad from it, where the
+  # earlier pose (shoulder 0.5, elbow -0.7, pitch 0.7) came to 0.24 rad and
+  # roll and wrist swept ~0.75 rad each to hold the tool's orientation.
+  q0: [0.0, 0.2, -0.6, 0.0, 1.0, 0.0]
   jaw: 0.05
   comp: false
   switches:
