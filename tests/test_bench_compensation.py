@@ -79,6 +79,11 @@ def test_json_contract(bench_json: dict[str, object]) -> None:
     assert sorted(r["controller"] for r in rows) == ["ours", "paper", "uncompensated"]
     for r in rows:
         assert r["scenario"] == "paper_r20_20_00_s05"
+        assert r["profile"] == "mockup"  # --quick runs the mock-up profile
+        assert r["table1_cm"] == {"x": 1.49, "y": 1.69, "z": 0.27}  # the scenario's table_row
+        margins = r["joint_margin_rad"]
+        assert list(margins) == ["azimuth", "shoulder", "elbow", "roll", "pitch", "wrist"]
+        assert all(m > 0.0 for m in margins.values())
         for key in ("rms_cm", "max_cm"):
             assert set(r[key]) == {"x", "y", "z"}
             assert all(isinstance(v, float) and v >= 0.0 for v in r[key].values())

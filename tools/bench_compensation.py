@@ -51,7 +51,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from orion_daemon.config import Config, load_config  # noqa: E402
+from orion_daemon.config import Config  # noqa: E402
 from orion_daemon.daemon import Daemon  # noqa: E402
 from orion_daemon.logs import configure_logging  # noqa: E402
 from orion_daemon.sim.cosim import (  # noqa: E402
@@ -62,11 +62,19 @@ from orion_daemon.sim.cosim import (  # noqa: E402
     paper_controller,
     run_cosim,
 )
+from orion_daemon.sim.profile import (  # noqa: E402
+    PROFILES,
+    ProfileName,
+    load_profile_config,
+    load_profile_plant,
+    profile_scenario,
+)
 from orion_daemon.sim.scenario import Scenario, load_scenario  # noqa: E402
 
 SCENARIOS = REPO / "tools" / "scenarios"
 RESULTS = REPO / "docs" / "results"
-HWCONFIG = REPO / "hwconfig" / "orion7p.yaml"
+#: Result files of each profile (the mock-up keeps the historical names).
+RESULT_STEM: dict[str, str] = {"mockup": "table1", "dfki": "table1_dfki"}
 CONTROLLER_NAMES = ("uncompensated", "paper", "ours")
 AXES = ("x", "y", "z")
 QUICK_SCENARIOS = ("paper_r20_20_00_s05", "paper_r10_10_10_s02")
@@ -94,6 +102,7 @@ class Job:
     duration_s: float | None
     tuning: PaperTuning
     record: bool
+    profile: ProfileName = "mockup"
 
 
 def _quiet() -> None:
@@ -124,20 +133,29 @@ def _recording_daemon(store: dict[str, list[Any]]) -> Any:
 def run_job(job: Job) -> dict[str, Any]:
     """One scenario with one controller; plain data back (picklable)."""
     _quiet()
-    cfg = load_config(HWCONFIG)
-    scenario = load_scenario(SCENARIOS / f"{job.scenario}.yaml")
+    cfg = load_profile_config(job.profile)
+    scenario = profile_scenario(job.profile, load_scenario(SCENARIOS / f"{job.scenario}.yaml"))
     controller: Any = job.controller
     if job.controller == "paper":
         controller = paper_controller(job.tuning)
     store: dict[str, list[Any]] = {"t": [], "pose": []}
     factory = _recording_daemon(store) if job.record else default_daemon
     res = run_cosim(
-        cfg, scenario, controller=controller, duration_s=job.duration_s, daemon_factory=factory
+        cfg,
+        scenario,
+        controller=controller,
+        duration_s=job.duration_s,
+        daemon_factory=factory,
+        plant_params=load_profile_plant(job.profile),
     )
     dev = res.deviation()
+    tr = scenario.table_row
     out: dict[str, Any] = {
+        "profile": job.profile,
         "scenario": job.scenario,
         "controller": job.controller,
+        "table1_cm": None if tr is None else dict(zip(AXES, tr.deviation_cm, strict=True)),
+        "joint_margin_rad": joint_margins(cfg, res.log.q_true),
         "rms_cm": dict(zip(AXES, dev.rms_cm, strict=True)),
         "max_cm": dict(zip(AXES, dev.max_cm, strict=True)),
         "rms_norm_cm": dev.rms_norm_cm,
@@ -166,6 +184,15 @@ def run_job(job: Job) -> dict[str, Any]:
             "pred_xyz": store["pose"],
         }
     return out
+
+
+def joint_margins(cfg: Config, q: Any) -> dict[str, float]:
+    """Smallest distance of each joint to its nearer limit over the run, rad."""
+    q = np.asarray(q)
+    return {
+        j.name: round(float(min(np.min(q[:, i]) - j.min, j.max - np.max(q[:, i]))), 3)
+        for i, j in enumerate(cfg.arm.joints)
+    }
 
 
 def run_jobs(jobs: Sequence[Job], workers: int) -> list[dict[str, Any]]:
@@ -226,7 +253,7 @@ def _ratio(a: float, b: float) -> float | None:
 def table_rows(
     results: Sequence[dict[str, Any]], scenarios: dict[str, Scenario]
 ) -> list[dict[str, Any]]:
-    """One row per scenario and axis, every controller side by side."""
+    """One row per scenario and axis, every controller side by side (results of one profile)."""
     by = {(r["scenario"], r["controller"]): r for r in results}
     rows = []
     for name in sorted({r["scenario"] for r in results}, key=_scenario_order):
@@ -255,10 +282,40 @@ def _scenario_order(name: str) -> tuple[int, str]:
     return (0 if name.startswith("paper_") else 1, name)
 
 
+PROFILE_TITLE = {
+    "mockup": "mock-up plant (hwconfig/sim_plant.yaml, hwconfig/orion7p.yaml limits)",
+    "dfki": "calibrated DFKI plant (hwconfig/sim_plant_dfki.yaml, hwconfig/orion7p_dfki.yaml)",
+}
+
+
+def margin_table(results: Sequence[dict[str, Any]]) -> str:
+    """Per scenario, the smallest margin of each joint to its limits over the `ours` run."""
+    ours = sorted(
+        (r for r in results if r["controller"] == "ours"),
+        key=lambda r: _scenario_order(r["scenario"]),
+    )
+    if not ours:
+        return ""
+    names = list(ours[0]["joint_margin_rad"])
+    out = io.StringIO()
+    out.write(
+        "\nSmallest distance of each joint to its nearer limit over the `ours` run, rad "
+        "(the working pose's margins):\n\n"
+    )
+    out.write("| scenario | " + " | ".join(names) + " |\n")
+    out.write("|---" * (len(names) + 1) + "|\n")
+    for r in ours:
+        m = r["joint_margin_rad"]
+        out.write(f"| {r['scenario']} | " + " | ".join(f"{m[n]:.2f}" for n in names) + " |\n")
+    return out.getvalue()
+
+
 def markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
     tuning = meta["paper_tuning"]
     out = io.StringIO()
-    out.write("# Compensation benchmark (seed paper, Table I form)\n\n")
+    out.write(
+        f"# Compensation benchmark (seed paper, Table I form): {PROFILE_TITLE[meta['profile']]}\n\n"
+    )
     out.write(
         "Tip deviation (world-frame displacement of the tool tip from where it was when "
         "compensation engaged), RMS and max per axis in cm, over "
@@ -295,6 +352,7 @@ def markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
         f"\nScenarios without a Table I figure are named by file. Wall time "
         f"{meta['wall_time_s']:.0f} s with {meta['workers']} workers.\n"
     )
+    out.write(meta.get("margins", ""))
     return out.getvalue()
 
 
@@ -418,6 +476,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="results directory (default: docs/results)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--workers", type=int, default=WORKERS)
+    ap.add_argument(
+        "--profile",
+        choices=(*PROFILES, "both"),
+        help="plant profile (default: both; mockup with --quick)",
+    )
     args = ap.parse_args(argv)
     _quiet()
 
@@ -451,9 +514,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             out_dir.mkdir(parents=True, exist_ok=True)
             (out_dir / "paper_tuning.json").write_text(json.dumps(tune_report, indent=1) + "\n")
 
+    chosen: str = args.profile or ("mockup" if args.quick else "both")
+    profiles: list[ProfileName] = [p for p in PROFILES if chosen in ("both", p)]
     record = out_dir is not None and not args.no_plots
     jobs = [
-        Job(n, c, duration, tuning, record and n in RECORDED)
+        # the figures are drawn from the mock-up profile only
+        Job(n, c, duration, tuning, record and n in RECORDED and p == "mockup", p)
+        for p in profiles
         for n in names
         for c in CONTROLLER_NAMES
         if CONTROLLERS.get(c, "missing") != "missing"
@@ -461,48 +528,66 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_bench = time.perf_counter()
     results = run_jobs(jobs, args.workers)
     bench_wall = time.perf_counter() - t_bench
-    rows = table_rows(results, scenarios)
-    meta = {
+    summary_rows = [
+        {
+            k: r[k]
+            for k in (
+                "profile",
+                "scenario",
+                "controller",
+                "rms_cm",
+                "max_cm",
+                "rms_norm_cm",
+                "max_norm_cm",
+                "table1_cm",
+                "joint_margin_rad",
+                "duration_s",
+                "wall_time_s",
+            )
+        }
+        for r in results
+    ]
+    tables: list[dict[str, Any]] = []
+    mds = []
+    for p in profiles:
+        mine = [r for r in results if r["profile"] == p]
+        rows = [{"profile": p, **r} for r in table_rows(mine, scenarios)]
+        meta = {
+            "profile": p,
+            "paper_tuning": dataclasses.asdict(tuning),
+            "duration_label": f"{duration:g} s" if duration else "the full duration",
+            "duration_s": duration,
+            "wall_time_s": bench_wall,
+            "workers": args.workers,
+            "quick": args.quick,
+        }
+        md = markdown(rows, {**meta, "margins": margin_table(mine)})
+        mds.append(md)
+        tables.extend(rows)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            stem = RESULT_STEM[p]
+            (out_dir / f"{stem}.md").write_text(md)
+            write_csv(out_dir / f"{stem}.csv", rows)
+            per = {"rows": [r for r in summary_rows if r["profile"] == p], "table": rows, **meta}
+            (out_dir / f"{stem}.json").write_text(json.dumps(per, indent=1) + "\n")
+    if out_dir is not None and record:
+        for path in plots([r for r in results if r["profile"] == "mockup"], out_dir):
+            say(f"wrote {path.relative_to(REPO) if path.is_relative_to(REPO) else path}")
+    summary = {
+        "rows": summary_rows,
+        "table": tables,
+        "profiles": profiles,
         "paper_tuning": dataclasses.asdict(tuning),
-        "duration_label": f"{duration:g} s" if duration else "the full duration",
         "duration_s": duration,
         "wall_time_s": bench_wall,
         "workers": args.workers,
         "quick": args.quick,
     }
-    md = markdown(rows, meta)
-    summary = {
-        "rows": [
-            {
-                k: r[k]
-                for k in (
-                    "scenario",
-                    "controller",
-                    "rms_cm",
-                    "max_cm",
-                    "rms_norm_cm",
-                    "max_norm_cm",
-                    "duration_s",
-                    "wall_time_s",
-                )
-            }
-            for r in results
-        ],
-        "table": rows,
-        **meta,
-    }
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "table1.md").write_text(md)
-        write_csv(out_dir / "table1.csv", rows)
-        (out_dir / "table1.json").write_text(json.dumps(summary, indent=1) + "\n")
-        if record:
-            for p in plots(results, out_dir):
-                say(f"wrote {p.relative_to(REPO) if p.is_relative_to(REPO) else p}")
     if args.json:
         print(json.dumps(summary))
     else:
-        print(md)
+        print("\n\n".join(mds))
     say(f"benchmark wall time {bench_wall:.1f} s ({len(jobs)} runs, {args.workers} workers)")
     return 0
 
