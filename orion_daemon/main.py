@@ -1,4 +1,10 @@
-"""``orion-daemon``: the service's entry point."""
+"""``orion-daemon``: the service's entry point and the package's composition root.
+
+It loads the configuration, cross-checks it against the DBC and the URDF
+(:func:`check_hardware`), wires the daemon, its CAN edge and its control
+socket together and runs them. ``--demo`` runs the daemon against the
+simulator (:mod:`orion_daemon.sim.demo`).
+"""
 
 from __future__ import annotations
 
@@ -13,10 +19,12 @@ from pathlib import Path
 import structlog
 
 from orion_daemon import __version__
-from orion_daemon.clock import MonotonicClock
-from orion_daemon.config import BusConfig, Config, load_config
-from orion_daemon.errors import BusError, ConfigError
-from orion_daemon.logs import configure_logging
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.config.overrides import override_buses
+from orion_daemon.core.errors import BusError, ConfigError
+from orion_daemon.runtime.clock import MonotonicClock
+from orion_daemon.runtime.logs import configure_logging
 
 DEFAULT_CONFIG = Path("/etc/orion-daemon/orion7p.yaml")
 
@@ -80,29 +88,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def override_buses(
-    cfg: Config, channel_map: str | None, interface: str | None
-) -> dict[str, BusConfig]:
-    """The config's buses with ``--channel-map`` / ``--interface`` applied."""
-    buses = dict(cfg.can.buses)
-    if channel_map:
-        for item in channel_map.split(","):
-            name, sep, channel = item.partition("=")
-            name, channel = name.strip(), channel.strip()
-            if not sep or name not in buses or not channel:
-                raise ConfigError(
-                    f"--channel-map: got {item!r}, expected BUS=CHANNEL with BUS one of "
-                    + ", ".join(buses)
-                )
-            buses[name] = dataclasses.replace(buses[name], channel=channel)
-    if interface:
-        buses = {n: dataclasses.replace(b, interface=interface) for n, b in buses.items()}
-    return buses
+def check_hardware(cfg: Config) -> None:
+    """Cross-check a loaded configuration against its DBC and URDF; ConfigError naming the file.
+
+    The DBC must define every frame the config names, with the signals the codec
+    needs and ranges covering the joint limits; the URDF must define the
+    configured joints, in order, and the tool frame.
+    """
+    from orion_daemon.can.codec import Codec
+    from orion_daemon.motion.kinematics import load_arm_model
+
+    Codec.from_config(cfg)
+    load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)
 
 
 def summary(cfg: Config) -> str:
     """Human-readable summary printed by ``--check``."""
-    from orion_daemon.codec import Codec
+    from orion_daemon.can.codec import Codec
 
     codec = Codec.from_config(cfg)
     lines = [f"config OK: {cfg.source}", f"  DBC  {cfg.can.dbc}", f"  URDF {cfg.arm.urdf}"]
@@ -128,9 +130,10 @@ def summary(cfg: Config) -> str:
 
 
 async def _serve(cfg: Config, args: argparse.Namespace) -> int:
-    from orion_daemon.control import ControlServer
-    from orion_daemon.daemon import Daemon, virtual_buses
-    from orion_daemon.notify import SystemdNotifier
+    from orion_daemon.config.overrides import virtual_buses
+    from orion_daemon.control.server import ControlServer
+    from orion_daemon.runtime.daemon import Daemon
+    from orion_daemon.runtime.notify import SystemdNotifier
 
     log = structlog.get_logger("orion.daemon")
     buses = (
@@ -174,7 +177,7 @@ def _on_signal(stop: asyncio.Event, sig: signal.Signals, log: structlog.BoundLog
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.demo:
-        from orion_daemon.demo import run_demo
+        from orion_daemon.sim.demo import run_demo
 
         return run_demo(args.config if args.config != DEFAULT_CONFIG else None, args.duration)
     try:
@@ -183,6 +186,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"orion-daemon: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     if args.check:
+        try:
+            check_hardware(cfg)
+        except ConfigError as exc:
+            print(f"orion-daemon: error: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
         print(summary(cfg))
         return EXIT_OK
     configure_logging(args.log_level or cfg.logging.level)

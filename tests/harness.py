@@ -10,11 +10,12 @@ from typing import Any
 
 import can
 
-from orion_daemon.clock import VirtualClock
-from orion_daemon.codec import Codec
-from orion_daemon.config import BusConfig, Config, load_config
-from orion_daemon.daemon import Daemon
-from orion_daemon.records import Record
+from orion_daemon.can.codec import Codec
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.core.records import Record
+from orion_daemon.runtime.clock import VirtualClock
+from orion_daemon.runtime.daemon import Daemon
 
 REPO = Path(__file__).resolve().parents[1]
 HWCONFIG = REPO / "hwconfig" / "orion7p.yaml"

@@ -16,19 +16,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orion_daemon.config import Config
-from orion_daemon.controller import CompensationParams, Controller, IkTarget
-from orion_daemon.kinematics import ArmKinematics, load_arm_model
-from orion_daemon.limits import JointLimit
-from orion_daemon.predict import PredictorConfig
-from orion_daemon.sim.cosim import CONTROLLERS, PAPER_TUNED, paper_controller
-from orion_daemon.trajectory import (
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.model import Config
+from orion_daemon.config.motion import CompensationParams, PredictorConfig
+from orion_daemon.motion.controller import Controller, IkTarget
+from orion_daemon.motion.kinematics import ArmKinematics, load_arm_model
+from orion_daemon.motion.trajectory import (
     POSITION_TOLERANCE,
     REJECTED_TARGET,
     RELATIVE_TOLERANCE,
     JointTrajectory,
     TrajectoryStep,
 )
+from orion_daemon.sim.cosim import CONTROLLERS, PAPER_TUNED, paper_controller
 from tests.harness import load_test_config
 
 REPO = Path(__file__).resolve().parents[1]

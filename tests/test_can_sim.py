@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orion_daemon.clock import VirtualClock
-from orion_daemon.codec import Codec, CounterCheck, Rejected, crc8
-from orion_daemon.config import Config
-from orion_daemon.records import (
+from orion_daemon.can.codec import Codec, CounterCheck, Rejected
+from orion_daemon.can.crc import crc8
+from orion_daemon.config.model import Config
+from orion_daemon.core.records import (
     ArmFeedbackAux,
     ArmFeedbackHalf,
     MasterArmHalf,
@@ -26,16 +26,17 @@ from orion_daemon.records import (
     NavSample,
     Record,
 )
+from orion_daemon.runtime.clock import VirtualClock
 from orion_daemon.sim.can_sim import CanSimulator, wrap_attitude
 from orion_daemon.sim.cosim import tip_deviation
 from orion_daemon.sim.master import JointSine
+from orion_daemon.sim.paths import SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master, build_nav, load_scenario
 from tests.harness import Peer, load_test_config, virtual_buses
 from tests.procs import close, read_until
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = REPO / "tools" / "scenarios"
 PLANT = REPO / "hwconfig" / "sim_plant.yaml"
 Q_STEP = 0.0002  # joint resolution on the wire
 TARGET_DELTA = (0.05, -0.05, 0.05, 0.1, -0.1, 0.1)

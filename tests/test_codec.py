@@ -10,9 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orion_daemon.codec import ROLE_SIGNALS, Codec, CounterCheck, Reason, Rejected, crc8, crc8_j1850
-from orion_daemon.config import FrameNames, load_config
-from orion_daemon.records import (
+from orion_daemon.can.codec import ROLE_SIGNALS, Codec, CounterCheck, Reason, Rejected
+from orion_daemon.can.crc import crc8, crc8_j1850
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import FrameNames
+from orion_daemon.core.records import (
     ArmFeedbackAux,
     ArmFeedbackHalf,
     CommandAux,
@@ -24,7 +26,7 @@ from orion_daemon.records import (
 )
 
 HW = Path(__file__).resolve().parents[1] / "hwconfig"
-CODEC = Codec.from_config(load_config(HW / "orion7p.yaml", check_urdf=False))
+CODEC = Codec.from_config(load_config(HW / "orion7p.yaml"))
 
 
 def test_crc8_check_value() -> None:

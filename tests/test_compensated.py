@@ -13,10 +13,10 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.modes import Mode, Status
-from orion_daemon.records import CommandHalf, StatusRecord
-from orion_daemon.trajectory import TrajectoryStep
+from orion_daemon.core.modes import Mode, Status
+from orion_daemon.core.records import CommandHalf, StatusRecord
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.trajectory import TrajectoryStep
 from tests.harness import Harness, load_test_config
 
 Q0 = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)  # a mid-workspace master pose, tool ~1 m out

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orion_daemon.compensation import (
+from orion_daemon.motion.compensation import (
     Compensator,
     blend_correction,
     blended_target,

@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from orion_daemon.config import load_config
-from orion_daemon.errors import ConfigError
+from orion_daemon.config.load import load_config
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.main import check_hardware
 
 REPO = Path(__file__).resolve().parents[1]
 HW = REPO / "hwconfig"
@@ -34,7 +35,7 @@ def edit(path: Path, change: object) -> None:
 
 def expect_error(path: Path, *fragments: str) -> str:
     with pytest.raises(ConfigError) as info:
-        load_config(path)
+        check_hardware(load_config(path))
     msg = str(info.value)
     assert "\n" not in msg, "one message, one line"
     for fragment in fragments:

@@ -21,16 +21,12 @@ from typing import Any
 
 import pytest
 
-from orion_daemon.config import ControlConfig
-from orion_daemon.control import (
-    PROTOCOL_VERSION,
-    ControlServer,
-    ControlSocketError,
-    encode_line,
-)
-from orion_daemon.modes import Mode
-from orion_daemon.params import Tunable
-from orion_daemon.records import CommandHalf
+from orion_daemon.config.model import ControlConfig
+from orion_daemon.control.protocol import PROTOCOL_VERSION, encode_line
+from orion_daemon.control.server import ControlServer, ControlSocketError
+from orion_daemon.core.modes import Mode
+from orion_daemon.core.records import CommandHalf
+from orion_daemon.runtime.params import Tunable
 from tests.harness import Harness, load_test_config
 
 

@@ -13,18 +13,19 @@ import pinocchio as pin
 import pytest
 import structlog
 
-from orion_daemon.clock import Clock
-from orion_daemon.config import BusConfig, Config, TaskRates
-from orion_daemon.daemon import Daemon
-from orion_daemon.modes import Mode
+from orion_daemon.config.model import BusConfig, Config, TaskRates
+from orion_daemon.core.modes import Mode
+from orion_daemon.runtime.clock import Clock
+from orion_daemon.runtime.daemon import Daemon
 from orion_daemon.sim.cosim import CosimResult, run_cosim, tip_deviation
 from orion_daemon.sim.main import main
 from orion_daemon.sim.master import Waypoint
+from orion_daemon.sim.paths import SCENARIOS
 from orion_daemon.sim.scenario import Scenario, SinusoidVehicle, build_vehicle, load_scenario
 from tests.harness import load_test_config
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = REPO / "tools" / "scenarios"
+
 Q_STEP = 0.0002
 
 

@@ -10,11 +10,11 @@ from typing import Any
 import can
 import pytest
 
-from orion_daemon.clock import MonotonicClock
-from orion_daemon.codec import crc8
-from orion_daemon.daemon import Daemon
-from orion_daemon.modes import Mode, Status
-from orion_daemon.records import CommandAux, CommandHalf, StatusRecord
+from orion_daemon.can.crc import crc8
+from orion_daemon.core.modes import Mode, Status
+from orion_daemon.core.records import CommandAux, CommandHalf, StatusRecord
+from orion_daemon.runtime.clock import MonotonicClock
+from orion_daemon.runtime.daemon import Daemon
 from tests.harness import Harness, Peer, load_test_config, virtual_buses
 
 Q_STEP = 0.0002  # joint resolution on the wire
@@ -235,7 +235,7 @@ async def test_notifier_path_in_real_time(channel_prefix: str) -> None:
 def test_task_histograms_are_plain_json() -> None:
     import json
 
-    from orion_daemon.timing import Histogram
+    from orion_daemon.runtime.timing import Histogram
 
     h = Histogram()
     for x in (3e-6, 5e-6, 5e-6, 9e-5, 20.0):

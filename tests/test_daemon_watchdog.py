@@ -6,8 +6,8 @@ import asyncio
 import socket
 from pathlib import Path
 
-from orion_daemon.notify import SystemdNotifier
-from orion_daemon.records import StatusRecord
+from orion_daemon.core.records import StatusRecord
+from orion_daemon.runtime.notify import SystemdNotifier
 from tests.harness import Harness, load_test_config
 
 

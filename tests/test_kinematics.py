@@ -13,9 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orion_daemon.errors import ConfigError
-from orion_daemon.kinematics import ArmKinematics, IkParams, load_arm_model, se3_error
-from orion_daemon.schema import Invalid
+from orion_daemon.config.motion import IkParams
+from orion_daemon.config.schema import Invalid
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.motion.kinematics import ArmKinematics, load_arm_model, se3_error
 
 URDF = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.urdf"
 JOINTS = ("azimuth", "shoulder", "elbow", "roll", "pitch", "wrist")

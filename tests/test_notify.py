@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from orion_daemon.notify import SystemdNotifier, WatchdogGate
+from orion_daemon.runtime.notify import SystemdNotifier, WatchdogGate
 
 
 class Receiver:

@@ -32,12 +32,12 @@ from orion_daemon.cli import DEFAULT_SOCKET, default_socket
 from orion_daemon.cli.main import main
 from orion_daemon.cli.status import render_status
 from orion_daemon.cli.watch import LEAVE
-from orion_daemon.config import ControlConfig
-from orion_daemon.control import ControlServer
-from orion_daemon.daemon import Daemon
-from orion_daemon.modes import Mode
-from orion_daemon.params import ParamRegistry, Tunable
-from orion_daemon.timing import Histogram
+from orion_daemon.config.model import ControlConfig
+from orion_daemon.control.server import ControlServer
+from orion_daemon.core.modes import Mode
+from orion_daemon.runtime.daemon import Daemon
+from orion_daemon.runtime.params import ParamRegistry, Tunable
+from orion_daemon.runtime.timing import Histogram
 from tests.harness import Harness, load_test_config
 
 REPO = Path(__file__).resolve().parents[1]

@@ -8,26 +8,15 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from orion_daemon.errors import ConfigError
-from orion_daemon.predict import (
-    KalmanParams,
-    KalmanPredictor,
-    PaperParams,
-    PaperPredictor,
-    Prediction,
-    Predictor,
-    PredictorConfig,
-    Ramp,
-    ResidualScorer,
-    Sinusoid,
-    best_paper_params,
-    circle,
-    evaluate,
-    make_predictor,
-    wrap_angle,
-)
-from orion_daemon.records import NavKind, NavSample
-from orion_daemon.schema import Invalid, load_dataclass
+from orion_daemon.config.motion import KalmanParams, PaperParams, PredictorConfig
+from orion_daemon.config.schema import Invalid, load_dataclass
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.core.records import NavKind, NavSample
+from orion_daemon.motion.predict import Prediction, Predictor, make_predictor, wrap_angle
+from orion_daemon.motion.predict.kalman import KalmanPredictor
+from orion_daemon.motion.predict.paper import PaperPredictor
+from orion_daemon.motion.predict.scorer import ResidualScorer
+from tools.predictor_eval import Ramp, Sinusoid, best_paper_params, circle, evaluate
 
 ALL = (0, 1, 2, 3, 4, 5)
 

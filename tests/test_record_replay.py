@@ -14,29 +14,21 @@ from pathlib import Path
 import can
 import pytest
 
-from orion_daemon.cli import Context
-from orion_daemon.cli import record as record_cli
-from orion_daemon.cli.main import build_parser
-from orion_daemon.codec import Codec, crc8
-from orion_daemon.config import Config, OperatorConfig
-from orion_daemon.record import (
-    FIXTURE_EPOCH,
-    US,
-    LogFrame,
-    ReplayLog,
-    ReplayResult,
-    compare,
-    load_log,
-    record_cosim,
-    replay,
-    resolve_origin,
-)
-from orion_daemon.replay_main import main as replay_main
+from orion_daemon.can.codec import Codec
+from orion_daemon.can.crc import crc8
+from orion_daemon.config.model import Config, OperatorConfig
+from orion_daemon.replay import record_cmd
+from orion_daemon.replay.compare import compare
+from orion_daemon.replay.log import FIXTURE_EPOCH, US, LogFrame, ReplayLog, load_log, resolve_origin
+from orion_daemon.replay.main import main as replay_main
+from orion_daemon.replay.replay import ReplayResult, replay
+from orion_daemon.sim.fixture import record_cosim
+from orion_daemon.sim.paths import SCENARIOS
 from orion_daemon.sim.scenario import load_scenario
 from tests.harness import HWCONFIG, REPO, Peer, load_test_config, virtual_buses
 
 FIXTURE = REPO / "tests" / "data" / "cosim_paper_r10_comp.log"
-SCENARIO = REPO / "tools" / "scenarios" / "paper_r10_10_10_s02.yaml"
+SCENARIO = SCENARIOS / "paper_r10_10_10_s02.yaml"
 LINE = re.compile(r"^\((\d+\.\d{6})\) (\S+) ([0-9A-F]{3})#([0-9A-F]{16}) [RT]$")
 
 
@@ -218,9 +210,8 @@ def test_orionctl_record_writes_a_candump_log(tmp_path: Path, cfg: Config, codec
     out_path = tmp_path / "run.log"
     prefix = f"rec{os.getpid()}"
     channels = f"arm={prefix}-arm,nav={prefix}-nav"
-    args = build_parser(io.StringIO(), io.StringIO()).parse_args(
+    args = record_cmd.build_parser().parse_args(
         [
-            "record",
             "--config",
             str(HWCONFIG),
             "--virtual",
@@ -233,7 +224,6 @@ def test_orionctl_record_writes_a_candump_log(tmp_path: Path, cfg: Config, codec
         ]
     )
     stdout, stderr = io.StringIO(), io.StringIO()
-    ctx = Context(socket=tmp_path / "unused.sock", timeout=1.0, out=stdout, err=stderr)
     peer = Peer(codec, virtual_buses(cfg, prefix))
     sent: list[tuple[str, int, bytes]] = []
 
@@ -253,7 +243,7 @@ def test_orionctl_record_writes_a_candump_log(tmp_path: Path, cfg: Config, codec
         sent.append((f"{prefix}-arm", 0x7FF, b"\x01\x02"))
 
     try:
-        code = record_cli.run(args, ctx, on_open=traffic)
+        code = record_cmd.run(args, stdout, stderr, on_open=traffic)
     finally:
         peer.close()
     assert (code, stderr.getvalue()) == (0, "")
@@ -348,25 +338,25 @@ def test_replay_refuses_a_missing_log(tmp_path: Path) -> None:
 def test_replay_refuses_unknown_channels_and_takes_a_map(tmp_path: Path, codec: Codec) -> None:
     path = tmp_path / "vcan.log"
     fid, data0 = codec.encode("master_a", [0.0, 0.5, -0.7], 0)
-    _, data1 = codec.encode("master_a", [0.0, 0.5, -0.7], 1)
+    nav_fid, data1 = codec.encode("nav_pos_z", [1.0], 1)
     path.write_text(
         f"(1700000000.010000) vcan0 {fid:03X}#{data0.hex().upper()} R\n"
-        f"(1700000000.020000) vcan7 {fid:03X}#{data1.hex().upper()} R\n"
+        f"(1700000000.020000) vcan7 {nav_fid:03X}#{data1.hex().upper()} R\n"
     )
     code, out, err = run_replay("--log", str(path))
     assert (code, out) == (2, "")
     assert err == (
         f"orion-replay: error: {path}: frame 1 is on channel 'vcan0', which is not mapped to "
-        "a bus (mapped: can0=arm, can1=nav, orion-arm=arm, orion-nav=nav); "
-        "use --channel-map CHANNEL=BUS\n"
+        "a bus (mapped: arm=can0, nav=can1, arm=orion-arm, nav=orion-nav); "
+        "use --channel-map BUS=CHANNEL\n"
     )
-    code, out, err = run_replay("--log", str(path), "--channel-map", "vcan0=arm")
+    code, out, err = run_replay("--log", str(path), "--channel-map", "arm=vcan0")
     assert (code, out) == (2, "")
     assert err == (
         f"orion-replay: error: {path}: frame 2 is on channel 'vcan7', which is not mapped to "
-        "a bus (mapped: vcan0=arm); use --channel-map CHANNEL=BUS\n"
+        "a bus (mapped: arm=vcan0); use --channel-map BUS=CHANNEL\n"
     )
-    code, out, err = run_replay("--log", str(path), "--channel-map", "vcan0=arm,vcan7=arm")
+    code, out, err = run_replay("--log", str(path), "--channel-map", "arm=vcan0,nav=vcan7")
     assert (code, err) == (0, "")
     assert out.startswith("replayed 0.010 s of log (2 input frames)")
 
@@ -389,17 +379,22 @@ def test_replay_refuses_unreadable_logs(tmp_path: Path, text: str, message: str)
 
 
 def test_replay_refuses_a_bad_channel_map() -> None:
-    code, out, err = run_replay("--log", str(FIXTURE), "--channel-map", "vcan0=wing")
+    code, out, err = run_replay("--log", str(FIXTURE), "--channel-map", "wing=vcan0")
     assert (code, out) == (2, "")
     assert err == (
-        "orion-replay: error: --channel-map: got 'vcan0=wing', expected CHANNEL=BUS with "
-        "BUS one of arm, nav\n"
+        "orion-replay: error: --channel-map: got bus 'wing', expected one of: arm, nav\n"
+    )
+    code, out, err = run_replay("--log", str(FIXTURE), "--channel-map", "arm=vcan0,nav=vcan0")
+    assert (code, out) == (2, "")
+    assert err == (
+        "orion-replay: error: --channel-map: got buses arm and nav both on channel 'vcan0', "
+        "expected one channel per bus\n"
     )
 
 
 # ---------------------------------------------------------------- compare
 def _frames(codec: Codec, spec: list[tuple[int, str, list[float]]]) -> list[LogFrame]:
-    from orion_daemon.canbus import RawFrame
+    from orion_daemon.can.logfile import RawFrame
 
     out = []
     for i, (us, role, values) in enumerate(spec):

@@ -11,9 +11,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from orion_daemon.errors import ConfigError
+from orion_daemon.core.errors import ConfigError
 from orion_daemon.sim.master import JointSine, MasterArm, MasterParams, SwitchEvent, Waypoint
 from orion_daemon.sim.navsensor import DvlParams, NavSensor, NavSensorParams, Outage
+from orion_daemon.sim.paths import SCENARIOS
 from orion_daemon.sim.plant import (
     ArmPlant,
     JawPlantParams,
@@ -45,7 +46,6 @@ from orion_daemon.sim.vehicle import (
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT_YAML = ROOT / "hwconfig" / "sim_plant.yaml"
-SCENARIOS = ROOT / "tools" / "scenarios"
 URDF = ROOT / "hwconfig" / "orion7p.urdf"
 WORK_POSE = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)
 DT = 0.001
@@ -518,7 +518,8 @@ class FakeArm:
 
 def real_arm() -> ForwardKinematics | None:
     try:
-        from orion_daemon import kinematics
+        from orion_daemon.config.motion import IkParams
+        from orion_daemon.motion import kinematics
     except ImportError:
         return None
     if not URDF.is_file():
@@ -530,7 +531,7 @@ def real_arm() -> ForwardKinematics | None:
         "tool_link",
         model.lowerPositionLimit,
         model.upperPositionLimit,
-        kinematics.IkParams(),
+        IkParams(),
     )
 
 

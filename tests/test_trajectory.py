@@ -19,8 +19,8 @@ from ruckig import (
     Trajectory,
 )
 
-from orion_daemon.limits import JointLimit
-from orion_daemon.trajectory import (
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.motion.trajectory import (
     FEED_FORWARD_DROPPED,
     POSITION_LIMIT_BRAKE,
     POSITION_TOLERANCE,

@@ -25,11 +25,11 @@ import can
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orion_daemon.clock import VirtualClock  # noqa: E402
-from orion_daemon.codec import ROLE_SIGNALS  # noqa: E402
-from orion_daemon.config import load_config  # noqa: E402
-from orion_daemon.daemon import Daemon  # noqa: E402
-from orion_daemon.logs import configure_logging  # noqa: E402
+from orion_daemon.can.codec import ROLE_SIGNALS
+from orion_daemon.config.load import load_config
+from orion_daemon.runtime.clock import VirtualClock
+from orion_daemon.runtime.daemon import Daemon
+from orion_daemon.runtime.logs import configure_logging
 
 
 def percentile(xs: list[float], q: float) -> float:
@@ -68,8 +68,8 @@ async def bench_bypass(frames: int) -> list[float]:
 
 
 def bench_codec(reps: int) -> tuple[float, float]:
-    cfg = load_config(REPO / "hwconfig" / "orion7p.yaml", check_urdf=False)
-    from orion_daemon.codec import Codec
+    cfg = load_config(REPO / "hwconfig" / "orion7p.yaml")
+    from orion_daemon.can.codec import Codec
 
     codec = Codec.from_config(cfg)
     dec, enc = [], []

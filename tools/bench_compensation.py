@@ -5,7 +5,7 @@ Regenerate everything in docs/results/ (table1.md, table1.csv, table1.json, fig*
 
     .venv/bin/python tools/bench_compensation.py
 
-Every scenario in tools/scenarios/ runs in the in-process co-simulation
+Every scenario in orion_daemon/sim/scenarios/ runs in the in-process co-simulation
 (daemon + simulated plant + navigation sensor, virtual time, deterministic per
 seed) with three controllers on the same plant and the same sensor noise:
 
@@ -45,16 +45,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from orion_daemon.sim.paths import SCENARIOS
+
 REPO = Path(__file__).resolve().parents[1]
 # This checkout's package, whatever an editable install elsewhere points at.
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from orion_daemon.config import Config, load_config  # noqa: E402
-from orion_daemon.daemon import Daemon  # noqa: E402
-from orion_daemon.logs import configure_logging  # noqa: E402
-from orion_daemon.sim.cosim import (  # noqa: E402
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.runtime.daemon import Daemon
+from orion_daemon.runtime.logs import configure_logging
+from orion_daemon.sim.cosim import (
     CONTROLLERS,
     PAPER_TUNED,
     PaperTuning,
@@ -62,9 +65,8 @@ from orion_daemon.sim.cosim import (  # noqa: E402
     paper_controller,
     run_cosim,
 )
-from orion_daemon.sim.scenario import Scenario, load_scenario  # noqa: E402
+from orion_daemon.sim.scenario import Scenario, load_scenario
 
-SCENARIOS = REPO / "tools" / "scenarios"
 RESULTS = REPO / "docs" / "results"
 HWCONFIG = REPO / "hwconfig" / "orion7p.yaml"
 CONTROLLER_NAMES = ("uncompensated", "paper", "ours")

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from orion_daemon.kinematics import ArmKinematics, IkParams, IkResult, load_arm_model
+from orion_daemon.config.motion import IkParams
+from orion_daemon.motion.kinematics import ArmKinematics, IkResult, load_arm_model
 
 JOINTS = ("azimuth", "shoulder", "elbow", "roll", "pitch", "wrist")
 HOME = np.array([0.0, 1.57, -1.57, 0.0, 1.57, 0.0])

@@ -32,12 +32,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orion_daemon.codec import Codec  # noqa: E402
-from orion_daemon.compensation import pose6_to_se3  # noqa: E402
-from orion_daemon.config import Config, load_config  # noqa: E402
-from orion_daemon.controller import Controller  # noqa: E402
-from orion_daemon.kinematics import arm_kinematics  # noqa: E402
-from orion_daemon.records import MasterArmHalf, NavKind, NavSample  # noqa: E402
+from orion_daemon.can.codec import Codec
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.core.records import MasterArmHalf, NavKind, NavSample
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.controller import Controller
+from orion_daemon.motion.kinematics import arm_kinematics
 
 Q_MASTER = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)
 NAV_EVERY = 10

@@ -2,7 +2,7 @@
 """Regenerate the replay regression fixture: a recorded, compensated co-simulation.
 
     python tools/make_replay_fixture.py [-o tests/data/cosim_paper_r10_comp.log]
-        [--scenario tools/scenarios/paper_r10_10_10_s02.yaml] [--duration 8] [--engage 2]
+        [--scenario orion_daemon/sim/scenarios/paper_r10_10_10_s02.yaml] [--duration 8] [--engage 2]
 
 Runs the daemon (hardware config as shipped) against the simulator in virtual
 time with a recorder on the same virtual buses, compensation engaged at
@@ -23,15 +23,18 @@ from pathlib import Path
 
 import structlog
 
+from orion_daemon.sim.paths import SCENARIOS
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orion_daemon.config import load_config  # noqa: E402
-from orion_daemon.record import FIXTURE_EPOCH, record_cosim  # noqa: E402
-from orion_daemon.sim.scenario import load_scenario  # noqa: E402
+from orion_daemon.config.load import load_config
+from orion_daemon.replay.log import FIXTURE_EPOCH
+from orion_daemon.sim.fixture import record_cosim
+from orion_daemon.sim.scenario import load_scenario
 
 DEFAULT_OUT = REPO / "tests" / "data" / "cosim_paper_r10_comp.log"
-DEFAULT_SCENARIO = REPO / "tools" / "scenarios" / "paper_r10_10_10_s02.yaml"
+DEFAULT_SCENARIO = SCENARIOS / "paper_r10_10_10_s02.yaml"
 
 
 def main(argv: list[str] | None = None) -> int:

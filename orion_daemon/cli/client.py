@@ -15,7 +15,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-PROTOCOL_VERSION = 1
+from orion_daemon.control.protocol import PROTOCOL_VERSION
+
 #: A reply longer than this is not something the daemon sends: stop reading.
 MAX_REPLY_BYTES = 4 * 1024 * 1024
 

@@ -3,16 +3,24 @@
 Listens only (nothing is sent), so it records the daemon's own commands and
 heartbeat with everything else. Stops on SIGINT, SIGTERM or ``--duration``,
 writing what is still queued before closing the file. See docs/record-replay.md.
+
+orionctl itself stays standard-library only (it must start fast and run where
+the daemon's numerical stack is not installed): the recording runs in a child
+process, ``python -m orion_daemon.replay.record_cmd``, which opens the buses.
+Its output is passed through and SIGINT/SIGTERM are forwarded to it.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import signal
+import subprocess
+import sys
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
-from orion_daemon.cli import EXIT_OK, CliError, Context
+from orion_daemon.cli import Context
 
 DEFAULT_CONFIG = Path("/etc/orion-daemon/orion7p.yaml")
 
@@ -53,72 +61,36 @@ def add_subparser(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def run(
-    args: argparse.Namespace, ctx: Context, *, on_open: Callable[[], None] | None = None
-) -> int:
-    """``on_open`` is called once the buses and the file are open (tests put traffic there)."""
-    import asyncio
-    import dataclasses
-    import signal
-
-    import structlog
-
-    from orion_daemon.config import load_config
-    from orion_daemon.daemon import virtual_buses
-    from orion_daemon.errors import BusError, ConfigError
-    from orion_daemon.logs import configure_logging
-    from orion_daemon.main import override_buses
-    from orion_daemon.record import RecordSummary, record_until
-
-    if args.duration is not None and not args.duration > 0:
-        raise CliError(f"--duration: got {args.duration:g}, expected a time > 0 s")
-    if args.output.suffix != ".log":
-        raise CliError(f"-o: got {str(args.output)!r}, expected a candump log named *.log")
-    try:
-        cfg = load_config(args.config)
-        buses = override_buses(cfg, args.channel_map, None)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from exc
+def _child_argv(args: argparse.Namespace) -> list[str]:
+    argv = [sys.executable, "-m", "orion_daemon.replay.record_cmd", "--config", str(args.config)]
+    argv += ["-o", str(args.output)]
     if args.virtual:
-        buses = (
-            {n: dataclasses.replace(b, interface="virtual") for n, b in buses.items()}
-            if args.channel_map
-            else virtual_buses(cfg)
-        )
-    configure_logging("warning", ctx.err)
-    log = structlog.get_logger("orion.record")
+        argv.append("--virtual")
+    if args.channel_map is not None:
+        argv += ["--channel-map", args.channel_map]
+    if args.duration is not None:
+        argv += ["--duration", repr(args.duration)]
+    return argv
 
-    async def main() -> RecordSummary:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
 
-        def opened() -> None:
-            where = ", ".join(f"{n} ({b.interface}:{b.channel})" for n, b in buses.items())
-            until = f"for {args.duration:g} s" if args.duration else "until SIGINT/SIGTERM"
-            ctx.print(f"recording {where} to {args.output} {until}")
-            if on_open is not None:
-                on_open()
-
-        try:
-            return await record_until(
-                buses, args.output, stop, duration_s=args.duration, on_open=opened, log=log
-            )
-        finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.remove_signal_handler(sig)
-
-    try:
-        summary = asyncio.run(main())
-    except BusError as exc:
-        raise CliError(str(exc)) from exc
-    except OSError as exc:
-        raise CliError(f"{args.output}: cannot write: {exc.strerror or exc}") from exc
-    per_bus = ", ".join(f"{n} {summary.per_bus.get(n, 0)}" for n in buses)
-    errors = f", {summary.bus_errors} bus error(s)" if summary.bus_errors else ""
-    ctx.print(
-        f"recorded {summary.frames} frames ({per_bus}) in {summary.seconds:.1f} s "
-        f"to {summary.path}{errors}"
+def run(args: argparse.Namespace, ctx: Context) -> int:
+    """Run the recorder as a child process; its exit code is ours."""
+    child = subprocess.Popen(
+        _child_argv(args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-    return EXIT_OK
+
+    def forward(signum: int, frame: FrameType | None) -> None:
+        child.send_signal(signum)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert child.stdout is not None
+        assert child.stderr is not None
+        for line in child.stdout:
+            ctx.out.write(line)
+            ctx.out.flush()
+        ctx.err.write(child.stderr.read())
+        return child.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

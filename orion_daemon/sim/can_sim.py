@@ -2,7 +2,7 @@
 
 :class:`CanSimulator` plays everything on the daemon's buses that is not the
 daemon: the replica master arm, the arm itself (plant + telemetry) and the
-navigation system. It owns one :class:`~orion_daemon.canbus.CanEdge` (the only
+navigation system. It owns one :class:`~orion_daemon.can.edge.CanEdge` (the only
 module that touches python-can) and runs periodic tasks on an injected clock:
 
 * **arm** (``cfg.can.feedback.period_s``): the plant is advanced to ``now``
@@ -21,7 +21,7 @@ module that touches python-can) and runs periodic tasks on an injected clock:
   (``worldMvehicle · vehicleMarm · fk(q_true)``) — into a :class:`SimLog`.
 
 Commands are received like a real arm controller would: the command frames'
-CRC and alive counter are checked (a :class:`~orion_daemon.codec.CounterCheck`
+CRC and alive counter are checked (a :class:`~orion_daemon.can.codec.CounterCheck`
 per frame ID; repeated or skipped counters and bad CRCs are rejected and
 counted in ``edge.stats.rejected``), and each accepted half (A: J1..J3,
 B: J4..J6) is applied to the plant's setpoint as it arrives, the jaw
@@ -29,8 +29,8 @@ separately. When commands stop, the plant's own watchdog holds position.
 
 Time: the scenario runs on *scenario time* ``ts = clock.now() - t0`` where
 ``t0`` is the clock reading when :meth:`CanSimulator.run` starts, so the same
-code runs under a :class:`~orion_daemon.clock.VirtualClock` (in-process
-co-simulation, ``t0 = 0``) and a :class:`~orion_daemon.clock.MonotonicClock`
+code runs under a :class:`~orion_daemon.runtime.clock.VirtualClock` (in-process
+co-simulation, ``t0 = 0``) and a :class:`~orion_daemon.runtime.clock.MonotonicClock`
 (real buses). Every time in a :class:`SimLog` is scenario time.
 """
 
@@ -49,20 +49,20 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
-from orion_daemon.canbus import CanEdge
-from orion_daemon.clock import Clock
-from orion_daemon.codec import Codec, CounterCheck
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.config import BusConfig, Config
-from orion_daemon.errors import ConfigError
-from orion_daemon.kinematics import arm_kinematics
-from orion_daemon.records import CommandAux, CommandHalf, Record, StatusRecord
+from orion_daemon.can.codec import Codec, CounterCheck
+from orion_daemon.can.edge import CanEdge
+from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.core.records import CommandAux, CommandHalf, Record, StatusRecord
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.runtime.clock import Clock
+from orion_daemon.runtime.timing import TaskTiming, run_periodic
 from orion_daemon.sim.master import MasterArm
 from orion_daemon.sim.navsensor import NavOutput, NavSensor
 from orion_daemon.sim.plant import ArmPlant, PlantParams
 from orion_daemon.sim.scenario import GroundTruth, Scenario, build_master, build_nav, build_vehicle
 from orion_daemon.sim.vehicle import VehicleMotion
-from orion_daemon.timing import TaskTiming, run_periodic
 
 FloatArray = NDArray[np.float64]
 

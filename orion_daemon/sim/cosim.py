@@ -1,7 +1,7 @@
 """In-process co-simulation: the daemon and the simulator on one virtual bus, in virtual time.
 
-:func:`run_cosim` builds one :class:`~orion_daemon.clock.VirtualClock`, a
-daemon (``daemon_factory``; :class:`~orion_daemon.daemon.Daemon` by default)
+:func:`run_cosim` builds one :class:`~orion_daemon.runtime.clock.VirtualClock`, a
+daemon (``daemon_factory``; :class:`~orion_daemon.runtime.daemon.Daemon` by default)
 and a :class:`~orion_daemon.sim.can_sim.CanSimulator` on the same python-can
 virtual channels (named uniquely per run, so concurrent or successive runs
 never hear each other), registers both edges' pumps with the clock and runs
@@ -30,21 +30,18 @@ import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from orion_daemon.clock import Clock, VirtualClock
-from orion_daemon.config import BusConfig, Config
-from orion_daemon.daemon import Daemon
-from orion_daemon.modes import Mode
+from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.core.modes import Mode
+from orion_daemon.runtime.clock import Clock, VirtualClock
+from orion_daemon.runtime.daemon import Daemon
 from orion_daemon.sim.can_sim import CanSimulator, SimLog, TipDeviation, engage_time
+from orion_daemon.sim.paths import DEFAULT_PLANT
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master
-
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_PLANT = REPO / "hwconfig" / "sim_plant.yaml"
 
 ControllerName = Literal["uncompensated", "paper", "ours"]
 #: Turns the hardware configuration into the one a controller variant runs with.

@@ -31,18 +31,18 @@ from typing import Any
 
 import structlog
 
-from orion_daemon.clock import MonotonicClock
-from orion_daemon.config import BusConfig, Config, load_config
-from orion_daemon.errors import BusError, ConfigError
-from orion_daemon.logs import configure_logging
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.config.overrides import override_buses
+from orion_daemon.core.errors import BusError, ConfigError
+from orion_daemon.runtime.clock import MonotonicClock
+from orion_daemon.runtime.logs import configure_logging
 from orion_daemon.sim.can_sim import CanSimulator, SimLog, TipDeviation
+from orion_daemon.sim.paths import DEFAULT_CONFIG, DEFAULT_PLANT, SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, list_scenarios, load_scenario
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG = REPO / "hwconfig" / "orion7p.yaml"
-DEFAULT_PLANT = REPO / "hwconfig" / "sim_plant.yaml"
-DEFAULT_SCENARIOS = REPO / "tools" / "scenarios"
+DEFAULT_SCENARIOS = SCENARIOS
 CONTROLLER_CHOICES = ("ours", "paper", "uncompensated")
 
 EXIT_OK = 0
@@ -145,41 +145,6 @@ def resolve_scenario(arg: str, directory: Path) -> Path:
     raise UsageError(f"--scenario: got {arg!r}, expected a scenario file or one of: {known}")
 
 
-def parse_channel_map(text: str, buses: Mapping[str, BusConfig]) -> dict[str, str]:
-    """``arm=vcan0,nav=vcan1`` → ``{"arm": "vcan0", "nav": "vcan1"}`` (names checked)."""
-    out: dict[str, str] = {}
-    for item in text.split(","):
-        name, sep, channel = item.strip().partition("=")
-        if not sep or not name or not channel:
-            raise UsageError(f"--channel-map: got {item!r}, expected BUS=CHANNEL")
-        if name not in buses:
-            raise UsageError(
-                f"--channel-map: got bus {name!r}, expected one of: {', '.join(buses)}"
-            )
-        out[name] = channel
-    return out
-
-
-def remap_buses(
-    cfg: Config, channel_map: str | None, interface: str | None
-) -> dict[str, BusConfig]:
-    channels = parse_channel_map(channel_map, cfg.can.buses) if channel_map else {}
-    out: dict[str, BusConfig] = {}
-    for name, bus in cfg.can.buses.items():
-        out[name] = dataclasses.replace(
-            bus,
-            interface=interface or bus.interface,
-            channel=channels.get(name, bus.channel),
-        )
-    seen: dict[tuple[str, str], str] = {}
-    for name, bus in out.items():
-        key = (bus.interface, bus.channel)
-        if key in seen:
-            raise UsageError(f"buses {seen[key]} and {name} both on {bus.interface}:{bus.channel}")
-        seen[key] = name
-    return out
-
-
 def _fmt_dev(label: str, dev: TipDeviation, wall: float | None) -> str:
     cells = [*dev.rms_cm, *dev.max_cm, dev.rms_norm_cm, dev.max_norm_cm]
     tail = f" {wall:8.2f}" if wall is not None else ""
@@ -276,7 +241,7 @@ def _on_signal(stop: asyncio.Event, sig: signal.Signals, log: Any) -> None:
 def run_realtime(
     cfg: Config, scenario: Scenario, plant: PlantParams, args: argparse.Namespace
 ) -> int:
-    buses = remap_buses(cfg, args.channel_map, args.interface)
+    buses = override_buses(cfg, args.channel_map, args.interface)
     log = structlog.get_logger("orion.sim")
     report = args.report_every if args.report_every and args.report_every > 0 else None
     sim = CanSimulator(

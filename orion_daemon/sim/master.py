@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from orion_daemon.schema import Invalid, check_positive, check_range
+from orion_daemon.config.schema import Invalid, check_positive, check_range
 
 JointVector = tuple[float, ...]
 

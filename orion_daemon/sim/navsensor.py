@@ -33,8 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orion_daemon.records import NavKind, NavSample
-from orion_daemon.schema import check_positive, check_range
+from orion_daemon.config.schema import check_positive, check_range
+from orion_daemon.core.records import NavKind, NavSample
 from orion_daemon.sim.vehicle import VehicleMotion, body_linear_velocity
 
 Triple = tuple[float, float, float]

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from orion_daemon.schema import Invalid, check_positive, check_range, load_yaml_file
+from orion_daemon.config.schema import Invalid, check_positive, check_range, load_yaml_file
 
 JointVector = tuple[float, ...]
 

@@ -1,8 +1,8 @@
 """Simulation scenarios: what the vehicle does, what the navigation reports, what the operator does.
 
-A scenario is one YAML file in ``tools/scenarios/`` loaded strictly into the
+A scenario is one YAML file in ``orion_daemon/sim/scenarios/`` loaded strictly into the
 frozen :class:`Scenario` (unknown keys, wrong types and broken rules are a
-:class:`~orion_daemon.errors.ConfigError` naming file, key and value). The
+:class:`~orion_daemon.core.errors.ConfigError` naming file, key and value). The
 ``vehicle`` mapping is a tagged union chosen by its ``type`` key
 (``sinusoid``, ``sinusoid6dof`` or ``drift``); ``type`` is read first so that
 an error inside the chosen variant names the exact key.
@@ -28,8 +28,14 @@ from typing import Literal, Protocol
 import numpy as np
 import pinocchio as pin
 
-from orion_daemon.errors import ConfigError
-from orion_daemon.schema import Invalid, check_positive, check_range, load_dataclass, read_yaml
+from orion_daemon.config.schema import (
+    Invalid,
+    check_positive,
+    check_range,
+    load_dataclass,
+    read_yaml,
+)
+from orion_daemon.core.errors import ConfigError
 from orion_daemon.sim.master import MasterArm, MasterParams
 from orion_daemon.sim.navsensor import NavSensor, NavSensorParams
 from orion_daemon.sim.vehicle import (

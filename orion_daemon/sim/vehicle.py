@@ -1,6 +1,6 @@
 """True vehicle motion: 6-DOF pose ``(x, y, z, roll, pitch, yaw)`` and its rate at time t.
 
-Poses follow :mod:`orion_daemon.records`: world frame, metres and radians,
+Poses follow :mod:`orion_daemon.core.records`: world frame, metres and radians,
 rotation ``Rz(yaw)·Ry(pitch)·Rx(roll)``. ``velocity(t)`` is the exact time
 derivative of the pose vector (world-frame linear velocity and Euler-angle
 rates), not a body twist; :func:`body_linear_velocity` turns it into the

@@ -32,12 +32,15 @@ import pytest
 import yaml
 from numpy.typing import NDArray
 
-from orion_daemon.codec import Codec, Rejected, crc8
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.config import Config, load_config
-from orion_daemon.kinematics import ArmKinematics, IkParams, load_arm_model
-from orion_daemon.modes import Mode, Status
-from orion_daemon.records import ArmFeedbackHalf, CommandHalf, MasterArmHalf, NavSample, Record
+from orion_daemon.can.codec import Codec, Rejected
+from orion_daemon.can.crc import crc8
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.config.motion import IkParams
+from orion_daemon.core.modes import Mode, Status
+from orion_daemon.core.records import ArmFeedbackHalf, CommandHalf, MasterArmHalf, NavSample, Record
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.kinematics import ArmKinematics, load_arm_model
 
 from .conftest import (
     SYNC_ID,

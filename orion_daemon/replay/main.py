@@ -38,10 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--channel-map",
-        metavar="CHANNEL=BUS,...",
+        metavar="BUS=CHANNEL,...",
         default=None,
-        help="which bus each log channel is (default: the config's channels, and "
-        "orion-<bus>), e.g. vcan0=arm,vcan1=nav",
+        help="which log channel each bus was recorded on (default: the config's channels, "
+        "and orion-<bus>), e.g. arm=vcan0,nav=vcan1",
     )
     p.add_argument(
         "--origin",
@@ -81,18 +81,12 @@ class _Usage(Exception):
 
 
 def run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from orion_daemon.codec import Codec
-    from orion_daemon.config import load_config
-    from orion_daemon.logs import configure_logging
-    from orion_daemon.record import (
-        US,
-        compare,
-        load_log,
-        parse_channel_map,
-        replay,
-        resolve_origin,
-        write_frames,
-    )
+    from orion_daemon.can.codec import Codec
+    from orion_daemon.config.load import load_config
+    from orion_daemon.replay.compare import compare
+    from orion_daemon.replay.log import US, load_log, parse_channel_map, resolve_origin
+    from orion_daemon.replay.replay import replay, write_frames
+    from orion_daemon.runtime.logs import configure_logging
 
     if args.tolerance_lsb is not None and args.tolerance_lsb < 0:
         raise _Usage(f"--tolerance-lsb: got {args.tolerance_lsb}, expected N >= 0")
@@ -141,7 +135,7 @@ def run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def main(
     argv: list[str] | None = None, *, stdout: TextIO | None = None, stderr: TextIO | None = None
 ) -> int:
-    from orion_daemon.errors import OrionError
+    from orion_daemon.core.errors import OrionError
 
     out = stdout if stdout is not None else sys.stdout
     err = stderr if stderr is not None else sys.stderr

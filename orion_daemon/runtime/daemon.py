@@ -17,17 +17,11 @@ from typing import Any
 import numpy as np
 import structlog
 
-from orion_daemon.canbus import CanEdge
-from orion_daemon.clock import Clock
-from orion_daemon.codec import Codec, CounterCheck
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.config import BusConfig, Config
-from orion_daemon.controller import Controller
-from orion_daemon.kinematics import arm_kinematics
-from orion_daemon.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
-from orion_daemon.notify import SystemdNotifier, WatchdogGate
-from orion_daemon.params import ParamRegistry, Tunable
-from orion_daemon.records import (
+from orion_daemon.can.codec import Codec, CounterCheck
+from orion_daemon.can.edge import CanEdge
+from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.core.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
+from orion_daemon.core.records import (
     ArmFeedbackAux,
     ArmFeedbackHalf,
     MasterArmHalf,
@@ -35,8 +29,14 @@ from orion_daemon.records import (
     NavSample,
     Record,
 )
-from orion_daemon.timing import TaskTiming, run_periodic
-from orion_daemon.trajectory import TrajectoryStep
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.controller import Controller
+from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.motion.trajectory import TrajectoryStep
+from orion_daemon.runtime.clock import Clock
+from orion_daemon.runtime.notify import SystemdNotifier, WatchdogGate
+from orion_daemon.runtime.params import ParamRegistry, Tunable
+from orion_daemon.runtime.timing import TaskTiming, run_periodic
 
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "master": ("master_a", "master_b", "master_aux"),
@@ -470,7 +470,7 @@ class Daemon:
         return ModeResult(True, self.mode, "compensation reference re-latched")
 
     def params(self) -> ParamRegistry:
-        """The tunable parameters (see orion_daemon.params)."""
+        """The tunable parameters (see orion_daemon.runtime.params)."""
         return self._params
 
     def latch_fault(self, reason: str) -> None:
@@ -628,11 +628,3 @@ class Daemon:
             self.send_full_command(cmd, self.command_jaw)
         self.log.info("daemon_stopped", mode=self.mode.name, commands_sent=self.commands_sent)
         self.edge.close()
-
-
-def virtual_buses(cfg: Config) -> dict[str, BusConfig]:
-    """Every configured bus mapped onto python-can's in-process virtual bus."""
-    return {
-        name: dataclasses.replace(b, interface="virtual", channel=f"orion-{name}")
-        for name, b in cfg.can.buses.items()
-    }

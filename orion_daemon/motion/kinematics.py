@@ -26,11 +26,12 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-if TYPE_CHECKING:
-    from orion_daemon.config import Config
+from orion_daemon.config.motion import IkParams
 
-from orion_daemon.errors import ConfigError
-from orion_daemon.schema import Invalid, check_positive
+if TYPE_CHECKING:
+    from orion_daemon.config.model import Config
+
+from orion_daemon.core.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -72,57 +73,6 @@ _PROJECTOR_EPS2 = 1e-10
 
 #: Consecutive refused steps after which the iterate counts as stationary.
 _MAX_REJECTIONS = 3
-
-
-@dataclass(frozen=True, slots=True)
-class IkParams:
-    """Tuning of the inverse kinematics; every field may be set in the config."""
-
-    max_iterations: int = 30
-    #: DLS damping λ of both task levels (m for position, rad for orientation).
-    damping: float = 1e-3
-    position_tolerance_m: float = 1e-4
-    orientation_tolerance_rad: float = 1e-3
-    #: Metres per radian when position and orientation error are reported as one
-    #: number (``IkResult.error``); position always has priority in the solve.
-    orientation_weight: float = 0.1
-    #: Extra damping per squared residual (Levenberg-Marquardt style): keeps the
-    #: steps towards an unreachable target from overshooting.
-    residual_damping: float = 0.3
-    #: Largest joint step of one iteration (the whole step is scaled, never one joint).
-    max_step_rad: float = 0.3
-    #: A step this small with the target not met means a stationary point: saturated.
-    stall_step_rad: float = 1e-7
-    #: When the iteration from the seed cannot meet the target, try the closed-form
-    #: solutions of the spherical wrist (all elbow/wrist branches inside the
-    #: limits, nearest the seed first) as seeds. Helps cold starts; it can pick a
-    #: different branch than the seed's, far away in joint space.
-    branch_search: bool = True
-    #: Iterations from the seed before the branch search is tried.
-    branch_search_after: int = 4
-
-    def check(self) -> None:
-        if self.max_iterations < 1:
-            raise Invalid("max_iterations", self.max_iterations, "an iteration count >= 1")
-        check_positive("damping", self.damping, "a damping factor > 0")
-        check_positive("position_tolerance_m", self.position_tolerance_m, "a tolerance > 0 m")
-        check_positive(
-            "orientation_tolerance_rad", self.orientation_tolerance_rad, "a tolerance > 0 rad"
-        )
-        check_positive("orientation_weight", self.orientation_weight, "a weight > 0 m/rad")
-        if self.branch_search_after < 1:
-            raise Invalid(
-                "branch_search_after", self.branch_search_after, "an iteration count >= 1"
-            )
-        if not self.residual_damping >= 0.0:
-            raise Invalid("residual_damping", self.residual_damping, "a value >= 0")
-        check_positive("max_step_rad", self.max_step_rad, "a step limit > 0 rad")
-        if not 0.0 < self.stall_step_rad < self.max_step_rad:
-            raise Invalid(
-                "stall_step_rad",
-                self.stall_step_rad,
-                f"a value > 0 and below max_step_rad ({self.max_step_rad})",
-            )
 
 
 @dataclass(frozen=True, slots=True)

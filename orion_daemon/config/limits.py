@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from orion_daemon.schema import Invalid, check_positive
+from orion_daemon.config.schema import Invalid, check_positive
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,7 +4,7 @@ Every configuration file of the project (hardware config, simulator plant,
 scenarios) goes through :func:`load_dataclass`. It rejects unknown keys, missing
 keys and wrong types, then calls each object's ``check()`` hook for the rules
 that types cannot express (``min < max``, positive rates). Every failure is one
-:class:`~orion_daemon.errors.ConfigError` whose message names the file, the
+:class:`~orion_daemon.core.errors.ConfigError` whose message names the file, the
 dotted key, the bad value and what was expected::
 
     hwconfig/orion7p.yaml: tasks.command_rate_hz: got -5.0, expected a rate > 0 Hz
@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from orion_daemon.errors import ConfigError
+from orion_daemon.core.errors import ConfigError
 
 T = TypeVar("T")
 

@@ -5,7 +5,7 @@ The wire format is data (``hwconfig/orion7p.dbc``); this module binds each
 to a DBC message, checks at start-up that the message has what the role needs,
 and then
 
-* decodes raw frames into :mod:`orion_daemon.records` records, rejecting a
+* decodes raw frames into :mod:`orion_daemon.core.records` records, rejecting a
   frame with a wrong length, an unknown ID, a bad CRC, a repeated or skipped
   alive counter, a value outside the DBC range or a non-finite value — each
   rejection is a :class:`Rejected` value carrying its :class:`Reason`, never an
@@ -29,8 +29,9 @@ from typing import TYPE_CHECKING, Any
 import cantools
 import cantools.database
 
-from orion_daemon.errors import ConfigError
-from orion_daemon.records import (
+from orion_daemon.can.crc import crc_seed, crc_update
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.core.records import (
     ArmFeedbackAux,
     ArmFeedbackHalf,
     CommandAux,
@@ -44,7 +45,7 @@ from orion_daemon.records import (
 )
 
 if TYPE_CHECKING:
-    from orion_daemon.config import Config
+    from orion_daemon.config.model import Config
 
 COUNTER_MODULO = 16
 CRC_BYTE = 7
@@ -70,40 +71,6 @@ class Rejected:
     reason: Reason
     frame_id: int
     detail: str
-
-
-def _crc8_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC8 = _crc8_table()
-
-
-def _crc_run(data: bytes | bytearray | tuple[int, ...], crc: int = 0xFF) -> int:
-    for b in data:
-        crc = _CRC8[crc ^ b]
-    return crc
-
-
-def crc8_j1850(data: bytes | bytearray) -> int:
-    """SAE J1850 CRC-8 (poly 0x1D, init 0xFF, final XOR 0xFF); check value 0x4B."""
-    return _crc_run(data) ^ 0xFF
-
-
-def crc_seed(frame_id: int) -> int:
-    """The CRC register after the frame ID's two bytes (precomputed per frame)."""
-    return _crc_run((frame_id & 0xFF, (frame_id >> 8) & 0xFF))
-
-
-def crc8(frame_id: int, payload: bytes | bytearray) -> int:
-    """The frame CRC: J1850 over the frame ID (2 bytes, little-endian) and ``payload``."""
-    return _crc_run(payload, crc_seed(frame_id)) ^ 0xFF
 
 
 # What each role needs from its DBC message: value signals in record order.
@@ -300,7 +267,7 @@ class Codec:
             return Rejected(
                 Reason.BAD_LENGTH, frame_id, f"{spec.name}: {len(data)} bytes, want {spec.length}"
             )
-        if _crc_run(data[:CRC_BYTE], spec.crc_seed) ^ 0xFF != data[CRC_BYTE]:
+        if crc_update(data[:CRC_BYTE], spec.crc_seed) ^ 0xFF != data[CRC_BYTE]:
             return Rejected(Reason.BAD_CRC, frame_id, f"{spec.name}: CRC mismatch")
         try:
             if spec.layout is not None:
@@ -350,7 +317,7 @@ class Codec:
             payload = spec.layout.encode(signals, spec.length)
         else:
             payload = bytearray(spec.message.encode(signals, scaling=True, strict=False))
-        payload[CRC_BYTE] = _crc_run(payload[:CRC_BYTE], spec.crc_seed) ^ 0xFF
+        payload[CRC_BYTE] = crc_update(payload[:CRC_BYTE], spec.crc_seed) ^ 0xFF
         return spec.frame_id, bytes(payload)
 
     def frame_id(self, role: str) -> int:

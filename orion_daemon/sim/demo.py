@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from orion_daemon.config import load_config
-from orion_daemon.errors import ConfigError
-from orion_daemon.logs import configure_logging
+from orion_daemon.config.load import load_config
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.runtime.logs import configure_logging
+from orion_daemon.sim.paths import DEFAULT_CONFIG, SCENARIOS
 
-_REPO = Path(__file__).resolve().parents[1]
-_CANDIDATES = (_REPO / "hwconfig" / "orion7p.yaml", Path("/etc/orion-daemon/orion7p.yaml"))
+_CANDIDATES = (DEFAULT_CONFIG, Path("/etc/orion-daemon/orion7p.yaml"))
 DEFAULT_SCENARIO = "paper_r20_20_00_s05.yaml"
 
 
@@ -36,13 +36,6 @@ def _default_config() -> Path:
     )
 
 
-def _scenario_dir(config: Path) -> Path:
-    for base in (_REPO, config.parent.parent, config.parent):
-        if (base / "tools" / "scenarios").is_dir():
-            return base / "tools" / "scenarios"
-    raise ConfigError(f"no tools/scenarios directory next to {config}")
-
-
 def run_demo(config: Path | None, duration: float | None) -> int:
     from orion_daemon.sim.cosim import run_cosim
     from orion_daemon.sim.scenario import load_scenario
@@ -51,7 +44,7 @@ def run_demo(config: Path | None, duration: float | None) -> int:
     try:
         cfg_path = config or _default_config()
         cfg = load_config(cfg_path)
-        scenario = load_scenario(_scenario_dir(cfg_path) / DEFAULT_SCENARIO)
+        scenario = load_scenario(SCENARIOS / DEFAULT_SCENARIO)
     except ConfigError as exc:
         print(f"orion-daemon: error: {exc}", file=sys.stderr)
         return 2

@@ -30,41 +30,29 @@ from typing import Any
 import structlog
 
 from orion_daemon import __version__
-from orion_daemon.clock import Clock
-from orion_daemon.config import ControlConfig
-from orion_daemon.errors import ConfigError
-from orion_daemon.modes import Mode
+from orion_daemon.config.model import ControlConfig
+from orion_daemon.control.protocol import (
+    COMMANDS,
+    ENVELOPE,
+    PROTOCOL_VERSION,
+    REJECT_CODES,
+    REQUESTABLE_MODES,
+    TELEMETRY_DEFAULT_HZ,
+    TELEMETRY_MAX_HZ,
+    TELEMETRY_MIN_HZ,
+    encode_line,
+)
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.core.modes import Mode
+from orion_daemon.runtime.clock import Clock
 
-PROTOCOL_VERSION = 1
-TELEMETRY_MIN_HZ = 0.1
-TELEMETRY_MAX_HZ = 50.0
-TELEMETRY_DEFAULT_HZ = 1.0
 #: Bytes a client may leave unread in our send buffer before it is dropped:
 #: a few hundred status lines, far more than a reading client ever lags.
 WRITE_HIGH_WATER = 256 * 1024
 #: A drain that has not completed in this long means the client stopped reading.
 DRAIN_TIMEOUT_S = 1.0
-#: Mode names a client may request (FAULT is latched by the daemon, left by reset).
-REQUESTABLE_MODES = {"bypass": Mode.BYPASS, "compensated": Mode.COMPENSATED, "hold": Mode.HOLD}
 #: Longest path a Unix socket address can carry on Linux (sun_path, with its NUL).
 _SUN_PATH_MAX = 107
-
-#: Request fields besides the envelope (v, id, cmd): name -> required.
-COMMANDS: Mapping[str, Mapping[str, bool]] = {
-    "hello": {},
-    "status": {},
-    "mode": {"mode": True},
-    "param_list": {},
-    "param_get": {"name": True},
-    "param_set": {"name": True, "value": True},
-    "reset": {},
-    "relatch": {},
-    "telemetry": {"rate_hz": False},
-    "telemetry_stop": {},
-}
-ENVELOPE = frozenset({"v", "id", "cmd"})
-#: Error codes that mean the request itself was rejected (counted in stats()).
-REJECT_CODES = ("malformed", "too_large", "unsupported_version", "unknown_command", "bad_args")
 
 
 class ControlSocketError(ConfigError):
@@ -79,25 +67,6 @@ class RequestError(Exception):
         self.code = code
         self.message = message
         self.extra = extra
-
-
-def encode_line(obj: Mapping[str, Any]) -> bytes:
-    """One protocol line. Non-finite floats become null (JSON has no NaN)."""
-    try:
-        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=str)
-    except ValueError:
-        text = json.dumps(_finite(obj), separators=(",", ":"), allow_nan=False, default=str)
-    return text.encode() + b"\n"
-
-
-def _finite(x: Any) -> Any:
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, Mapping):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
 
 
 def _peer_credentials(sock: Any) -> tuple[int, int] | None:
@@ -528,7 +497,7 @@ class ControlServer:
                 "bad_args", f"mode: got {name!r}, expected one of {', '.join(REQUESTABLE_MODES)}"
             )
         previous = self.daemon.mode.name.lower()
-        res = self.daemon.request_mode(REQUESTABLE_MODES[name])
+        res = self.daemon.request_mode(Mode[name.upper()])
         client.log.info("control_mode", target=name, ok=res.ok, message=res.message)
         if not res.ok:
             raise RequestError("refused", res.message, mode=res.mode.name.lower())

@@ -65,8 +65,8 @@ from ruckig import (
     Trajectory,
 )
 
-from orion_daemon.limits import JointLimit
-from orion_daemon.records import JointVector
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.core.records import JointVector
 
 #: Absolute slack, rad, on position limits (ruckig's extrema are floating-point).
 POSITION_TOLERANCE = 1e-9

@@ -9,7 +9,7 @@ sharing state by latest-value handoff:
   for the time a command issued now takes effect.
 * :meth:`Controller.compensation_tick` turns the operator's master pose and
   the latest prediction into an arm target: ``C^s · armMtool_master`` (see
-  :mod:`orion_daemon.compensation`), solves the IK, and maps the predicted
+  :mod:`orion_daemon.motion.compensation`), solves the IK, and maps the predicted
   vehicle velocity (and acceleration) through the Jacobian for feed-forward.
   ``s`` is the blend: it fades out when navigation goes stale and back in when
   it returns.
@@ -26,86 +26,24 @@ import collections
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from orion_daemon.compensation import Compensator, pose6_to_se3, smoothstep5
-from orion_daemon.kinematics import ArmKinematics, IkResult, damped_pinv_apply
-from orion_daemon.limits import JointLimit
-from orion_daemon.predict import (
-    PaperParams,
-    Prediction,
-    Predictor,
-    PredictorConfig,
-    ResidualScorer,
-    make_predictor,
-)
-from orion_daemon.records import NavSample
-from orion_daemon.schema import Invalid, check_positive
-from orion_daemon.trajectory import JointTrajectory, TrajectoryStep
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.motion import CompensationParams, PredictorConfig
+from orion_daemon.core.records import NavSample
+from orion_daemon.motion.compensation import Compensator, pose6_to_se3, smoothstep5
+from orion_daemon.motion.kinematics import ArmKinematics, IkResult, damped_pinv_apply
+from orion_daemon.motion.predict import Prediction, Predictor, make_predictor
+from orion_daemon.motion.predict.scorer import ResidualScorer
+from orion_daemon.motion.trajectory import JointTrajectory, TrajectoryStep
 
 FloatArray = npt.NDArray[np.float64]
 
 NAV_BUFFER = 64  # samples between two predictor ticks; more is a stalled task, not data
-
-
-@dataclass(frozen=True, slots=True)
-class CompensationParams:
-    """How compensation engages, fades and hands back to the master."""
-
-    #: Fade time of the compensation when navigation is lost or comes back, s.
-    fade_s: float = 1.0
-    #: compensated -> bypass: joint error below which straight passthrough resumes, rad.
-    return_tolerance_rad: float = 0.002
-    #: Map the predicted vehicle velocity/acceleration through the Jacobian.
-    feedforward: bool = True
-    #: Damping of the Jacobian pseudo-inverse used for feed-forward.
-    feedforward_damping: float = 1e-3
-    #: Sliding window of the live predictor residual, s.
-    residual_window_s: float = 10.0
-    #: A new navigation fix moves the prediction at once; the change is blended
-    #: in over this time (quintic, continuous in position and velocity) so the
-    #: arm target has no steps at the navigation rate. 0 disables.
-    prediction_smoothing_s: float = 0.0
-    #: Time-synchronise the joints of the output stage (all arrive together). A
-    #: target that moves every tick is tracked far more closely unsynchronised:
-    #: synchronised, the joint with the longest way slows all the others.
-    synchronized_output: bool = True
-    #: Output stage. ``"ruckig"``: jerk-limited tracking of the target position
-    #: (with its feed-forward velocity and acceleration). ``"proportional"``: the
-    #: seed paper's speed controller, each joint commanded at the speed
-    #: ``gain·Δq + kd·dΔq/dt`` (Δq = target − command) through the jerk-limited
-    #: velocity interface, which keeps every limit.
-    output: Literal["ruckig", "proportional"] = "ruckig"
-    #: Bound each IK solve to what the joints can travel in ``ik_rate_bound``
-    #: compensation cycles at their velocity limits, around the previous
-    #: solution (0: only the position limits). A target moving faster than the
-    #: arm then saturates the whole arm consistently, position before
-    #: orientation, instead of leaving slow joints behind.
-    ik_rate_bound: float = 0.0
-    #: proportional: speed per angle delta, 1/s.
-    proportional_gain: float = 4.0
-    #: proportional: derivative gain on the angle delta, s (0: a P speed controller).
-    proportional_kd: float = 0.0
-
-    def check(self) -> None:
-        if not self.ik_rate_bound >= 0.0:
-            raise Invalid("ik_rate_bound", self.ik_rate_bound, "a factor >= 0 (0: off)")
-        check_positive("fade_s", self.fade_s, "a fade time > 0 s")
-        check_positive("return_tolerance_rad", self.return_tolerance_rad, "a tolerance > 0 rad")
-        if not self.feedforward_damping >= 0.0:
-            raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
-        check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
-        if not self.prediction_smoothing_s >= 0.0:
-            raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
-        if self.output not in ("ruckig", "proportional"):
-            raise Invalid("output", self.output, "one of 'ruckig', 'proportional'")
-        check_positive("proportional_gain", self.proportional_gain, "a gain > 0 1/s")
-        if not self.proportional_kd >= 0.0:
-            raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -523,4 +461,4 @@ def _median(xs: collections.deque[int]) -> float:
     return float(s[len(s) // 2])
 
 
-__all__ = ["Blend", "CompensationParams", "Controller", "IkTarget", "PaperParams"]
+__all__ = ["Blend", "Controller", "IkTarget"]

@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from orion_daemon.clock import Clock
+from orion_daemon.runtime.clock import Clock
 
 # Log-spaced bucket edges from 1 µs to ~10 s: fine enough for p50/p99 read-outs.
 _EDGES_S: tuple[float, ...] = tuple(1e-6 * 10 ** (i / 10) for i in range(71))

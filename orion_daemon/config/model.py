@@ -1,10 +1,7 @@
-"""Hardware configuration: loaded once, validated at the door, frozen afterwards.
+"""The hardware configuration as frozen values: buses, streams, arm, tasks, control.
 
-``load_config(path)`` parses ``hwconfig/orion7p.yaml`` into :class:`Config`
-and cross-checks it against the DBC (every frame the config names exists and
-has the signals the codec needs, with ranges that cover the joint limits) and
-the URDF (joint names and order). Any problem is one ``ConfigError`` naming
-file, key, value and expectation.
+:func:`orion_daemon.config.load.load_config` builds a :class:`Config` from
+``hwconfig/orion7p.yaml``; every ``check()`` here is a rule the loader applies.
 """
 
 from __future__ import annotations
@@ -14,12 +11,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from orion_daemon.controller import CompensationParams
-from orion_daemon.errors import ConfigError
-from orion_daemon.kinematics import IkParams
-from orion_daemon.limits import JointLimit
-from orion_daemon.predict import PredictorConfig
-from orion_daemon.schema import Invalid, check_positive, load_dataclass, read_yaml
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.motion import CompensationParams, IkParams, PredictorConfig
+from orion_daemon.config.schema import Invalid, check_positive
 
 CONFIG_VERSION = 1
 
@@ -232,34 +226,3 @@ class Config:
     def check(self) -> None:
         if self.version != CONFIG_VERSION:
             raise Invalid("version", self.version, f"config version {CONFIG_VERSION}")
-
-
-def _resolve(base: Path, p: Path) -> Path:
-    return p if p.is_absolute() else (base / p)
-
-
-def load_config(path: Path, *, check_urdf: bool = True) -> Config:
-    """Load, validate and cross-check a hardware configuration file."""
-    path = Path(path)
-    data = read_yaml(path)
-    if isinstance(data, dict) and "source" in data:
-        raise ConfigError(f"{path}: source: got {data['source']!r}, expected no such key")
-    cfg = load_dataclass(Config, data, str(path))
-    base = path.parent
-    arm = dataclasses.replace(cfg.arm, urdf=_resolve(base, cfg.arm.urdf))
-    can_cfg = dataclasses.replace(cfg.can, dbc=_resolve(base, cfg.can.dbc))
-    cfg = dataclasses.replace(cfg, arm=arm, can=can_cfg, source=path)
-    # Cross-checks against the other hardware files; each raises ConfigError itself.
-    from orion_daemon.codec import Codec
-
-    Codec.from_config(cfg)
-    if check_urdf:
-        check_urdf_joints(cfg)
-    return cfg
-
-
-def check_urdf_joints(cfg: Config) -> None:
-    """The URDF must define the configured joints, in order, and the tool frame."""
-    from orion_daemon.kinematics import load_arm_model
-
-    load_arm_model(cfg.arm.urdf, cfg.arm.joint_names, cfg.arm.tool_frame)

@@ -1,0 +1,281 @@
+"""Parameters of the motion pipeline: predictor, compensation, inverse kinematics.
+
+Plain frozen values, checked at the door like the rest of the configuration;
+the code that uses them lives in :mod:`orion_daemon.motion`. Nothing here
+imports numerical libraries, so loading a configuration stays cheap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from orion_daemon.config.schema import Invalid, check_positive
+
+
+def _check_nonneg(key: str, value: float, unit: str) -> None:
+    if not value >= 0:
+        raise Invalid(key, value, f"a value >= 0 {unit}")
+
+
+@dataclass(frozen=True, slots=True)
+class PaperParams:
+    """Parameters of equation 1 of the seed paper.
+
+    ``mu``/``lam`` defaults are the single best pair of a grid search over the
+    paper's scenarios (20 cm radius, 5/10/20 cm/s, 5 Hz, 3 mm noise, 1 s horizon);
+    the paper too used one "previously optimized" pair for all trials.
+    """
+
+    mu: float = 0.6
+    lam: float = 0.25
+    horizon_s: float = 1.0
+    latency_s: float = 0.05
+    #: EMA coefficient of the acceleration filter; 2/(5+1) is "IIR of window 5".
+    accel_alpha: float = 2.0 / 6.0
+    #: Our addition: restart an axis' differences after a gap this long.
+    max_gap_s: float = 2.0
+    #: Our addition: never extrapolate further than this past an axis' last fix.
+    max_extrapolation_s: float = 3.0
+    min_fixes: int = 3
+
+    def check(self) -> None:
+        _check_nonneg("horizon_s", self.horizon_s, "s")
+        _check_nonneg("latency_s", self.latency_s, "s")
+        if not 0.0 < self.accel_alpha <= 1.0:
+            raise Invalid("accel_alpha", self.accel_alpha, "a value in (0, 1]")
+        check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
+        check_positive("max_extrapolation_s", self.max_extrapolation_s, "a time > 0 s")
+        if self.min_fixes < 1:
+            raise Invalid("min_fixes", self.min_fixes, "an integer >= 1")
+
+    @property
+    def lookahead_s(self) -> float:
+        return self.latency_s + self.horizon_s
+
+
+@dataclass(frozen=True, slots=True)
+class KalmanParams:
+    """Parameters of :class:`KalmanPredictor`; every field has a tuned default.
+
+    Units are per axis kind: translational fields in m, rotational in rad.
+    Which fields matter depends on ``model`` (see :class:`KalmanPredictor`).
+    """
+
+    model: Literal["harmonic", "ca"] = "harmonic"
+    #: Measurement noise σ: position fix, attitude fix, DVL velocity.
+    sigma_position_m: float = 0.003
+    sigma_angle_rad: float = 0.003
+    sigma_velocity_mps: float = 0.01
+    #: harmonic: white-acceleration spectral density, m²/s³ and rad²/s³.
+    q_accel_translation: float = 3e-4
+    q_accel_rotation: float = 3e-4
+    #: harmonic: random-walk density of the centre of motion, m²/s and rad²/s.
+    q_centre_translation: float = 3e-5
+    q_centre_rotation: float = 3e-5
+    #: harmonic: random-walk density of ω², (rad/s)⁴/s.
+    q_omega2: float = 1e-3
+    #: harmonic: highest oscillation frequency believed, rad/s.
+    max_omega_radps: float = 2.0
+    #: harmonic: frequency assumed when an axis first starts, rad/s.
+    init_omega_radps: float = 1.0
+    #: ca: white-jerk spectral density, m²/s⁵ and rad²/s⁵.
+    q_translation: float = 0.01
+    q_rotation: float = 0.01
+    #: ca: time constant with which the extrapolated acceleration decays, s.
+    accel_decay_s: float = 0.6
+    #: Process-noise adaptation: EMA coefficient of each axis' normalised
+    #: innovation squared (NIS) per fix (0 disables); while the NIS mean exceeds
+    #: 1 the model's process noise is scaled by it, at most by ``adapt_limit``.
+    adapt_alpha: float = 0.1
+    adapt_limit: float = 100.0
+    #: Innovation gate: reject when y²/S exceeds this chi-square value (1 dof).
+    gate_chi2: float = 25.0
+    #: After this many consecutive gated fixes on an axis, accept and move it there.
+    max_consecutive_outliers: int = 5
+    #: Restart an axis whose previous fix is older than this.
+    max_gap_s: float = 2.0
+    #: Never extrapolate further than this past an axis' last fix.
+    max_extrapolation_s: float = 3.0
+    #: Prior σ when an axis (re)starts, per axis unit: velocity, acceleration
+    #: (ca), centre of motion (harmonic) and ω² ((rad/s)², harmonic).
+    init_sigma_velocity: float = 0.3
+    init_sigma_accel: float = 0.3
+    init_sigma_centre: float = 0.3
+    init_sigma_omega2: float = 1.0
+    min_fixes: int = 5
+    #: Nav-receive to command-effect latency and the prediction horizon, s.
+    latency_s: float = 0.05
+    horizon_s: float = 1.0
+
+    def check(self) -> None:
+        if self.model not in ("harmonic", "ca"):
+            raise Invalid("model", self.model, "one of 'harmonic', 'ca'")
+        check_positive("sigma_position_m", self.sigma_position_m, "a σ > 0 m")
+        check_positive("sigma_angle_rad", self.sigma_angle_rad, "a σ > 0 rad")
+        check_positive("sigma_velocity_mps", self.sigma_velocity_mps, "a σ > 0 m/s")
+        for key in (
+            "q_accel_translation",
+            "q_accel_rotation",
+            "q_centre_translation",
+            "q_centre_rotation",
+            "q_omega2",
+            "q_translation",
+            "q_rotation",
+        ):
+            check_positive(key, getattr(self, key), "a spectral density > 0")
+        check_positive("max_omega_radps", self.max_omega_radps, "a frequency > 0 rad/s")
+        if not 0.0 <= self.init_omega_radps <= self.max_omega_radps:
+            raise Invalid(
+                "init_omega_radps", self.init_omega_radps, "a frequency in [0, max_omega_radps]"
+            )
+        check_positive("accel_decay_s", self.accel_decay_s, "a time constant > 0 s")
+        if not 0.0 <= self.adapt_alpha <= 1.0:
+            raise Invalid("adapt_alpha", self.adapt_alpha, "a value in [0, 1]")
+        if not self.adapt_limit >= 1.0:
+            raise Invalid("adapt_limit", self.adapt_limit, "a factor >= 1")
+        if not self.gate_chi2 >= 1.0:
+            raise Invalid("gate_chi2", self.gate_chi2, "a chi-square threshold >= 1")
+        if self.max_consecutive_outliers < 1:
+            raise Invalid("max_consecutive_outliers", self.max_consecutive_outliers, "an int >= 1")
+        check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
+        check_positive("max_extrapolation_s", self.max_extrapolation_s, "a time > 0 s")
+        for key in (
+            "init_sigma_velocity",
+            "init_sigma_accel",
+            "init_sigma_centre",
+            "init_sigma_omega2",
+        ):
+            check_positive(key, getattr(self, key), "a σ > 0")
+        if self.min_fixes < 1:
+            raise Invalid("min_fixes", self.min_fixes, "an integer >= 1")
+        _check_nonneg("latency_s", self.latency_s, "s")
+        _check_nonneg("horizon_s", self.horizon_s, "s")
+
+    @property
+    def lookahead_s(self) -> float:
+        return self.latency_s + self.horizon_s
+
+
+@dataclass(frozen=True, slots=True)
+class PredictorConfig:
+    """Which predictor runs, and the parameters of both (one place for the lookahead)."""
+
+    kind: Literal["paper", "kalman"] = "kalman"
+    paper: PaperParams = field(default_factory=PaperParams)
+    kalman: KalmanParams = field(default_factory=KalmanParams)
+
+    def check(self) -> None:
+        self.paper.check()
+        self.kalman.check()
+
+    @property
+    def lookahead_s(self) -> float:
+        return self.paper.lookahead_s if self.kind == "paper" else self.kalman.lookahead_s
+
+
+@dataclass(frozen=True, slots=True)
+class CompensationParams:
+    """How compensation engages, fades and hands back to the master."""
+
+    #: Fade time of the compensation when navigation is lost or comes back, s.
+    fade_s: float = 1.0
+    #: compensated -> bypass: joint error below which straight passthrough resumes, rad.
+    return_tolerance_rad: float = 0.002
+    #: Map the predicted vehicle velocity/acceleration through the Jacobian.
+    feedforward: bool = True
+    #: Damping of the Jacobian pseudo-inverse used for feed-forward.
+    feedforward_damping: float = 1e-3
+    #: Sliding window of the live predictor residual, s.
+    residual_window_s: float = 10.0
+    #: A new navigation fix moves the prediction at once; the change is blended
+    #: in over this time (quintic, continuous in position and velocity) so the
+    #: arm target has no steps at the navigation rate. 0 disables.
+    prediction_smoothing_s: float = 0.0
+    #: Time-synchronise the joints of the output stage (all arrive together). A
+    #: target that moves every tick is tracked far more closely unsynchronised:
+    #: synchronised, the joint with the longest way slows all the others.
+    synchronized_output: bool = True
+    #: Output stage. ``"ruckig"``: jerk-limited tracking of the target position
+    #: (with its feed-forward velocity and acceleration). ``"proportional"``: the
+    #: seed paper's speed controller, each joint commanded at the speed
+    #: ``gain·Δq + kd·dΔq/dt`` (Δq = target − command) through the jerk-limited
+    #: velocity interface, which keeps every limit.
+    output: Literal["ruckig", "proportional"] = "ruckig"
+    #: Bound each IK solve to what the joints can travel in ``ik_rate_bound``
+    #: compensation cycles at their velocity limits, around the previous
+    #: solution (0: only the position limits). A target moving faster than the
+    #: arm then saturates the whole arm consistently, position before
+    #: orientation, instead of leaving slow joints behind.
+    ik_rate_bound: float = 0.0
+    #: proportional: speed per angle delta, 1/s.
+    proportional_gain: float = 4.0
+    #: proportional: derivative gain on the angle delta, s (0: a P speed controller).
+    proportional_kd: float = 0.0
+
+    def check(self) -> None:
+        if not self.ik_rate_bound >= 0.0:
+            raise Invalid("ik_rate_bound", self.ik_rate_bound, "a factor >= 0 (0: off)")
+        check_positive("fade_s", self.fade_s, "a fade time > 0 s")
+        check_positive("return_tolerance_rad", self.return_tolerance_rad, "a tolerance > 0 rad")
+        if not self.feedforward_damping >= 0.0:
+            raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
+        check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
+        if not self.prediction_smoothing_s >= 0.0:
+            raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
+        if self.output not in ("ruckig", "proportional"):
+            raise Invalid("output", self.output, "one of 'ruckig', 'proportional'")
+        check_positive("proportional_gain", self.proportional_gain, "a gain > 0 1/s")
+        if not self.proportional_kd >= 0.0:
+            raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
+
+
+@dataclass(frozen=True, slots=True)
+class IkParams:
+    """Tuning of the inverse kinematics; every field may be set in the config."""
+
+    max_iterations: int = 30
+    #: DLS damping λ of both task levels (m for position, rad for orientation).
+    damping: float = 1e-3
+    position_tolerance_m: float = 1e-4
+    orientation_tolerance_rad: float = 1e-3
+    #: Metres per radian when position and orientation error are reported as one
+    #: number (``IkResult.error``); position always has priority in the solve.
+    orientation_weight: float = 0.1
+    #: Extra damping per squared residual (Levenberg-Marquardt style): keeps the
+    #: steps towards an unreachable target from overshooting.
+    residual_damping: float = 0.3
+    #: Largest joint step of one iteration (the whole step is scaled, never one joint).
+    max_step_rad: float = 0.3
+    #: A step this small with the target not met means a stationary point: saturated.
+    stall_step_rad: float = 1e-7
+    #: When the iteration from the seed cannot meet the target, try the closed-form
+    #: solutions of the spherical wrist (all elbow/wrist branches inside the
+    #: limits, nearest the seed first) as seeds. Helps cold starts; it can pick a
+    #: different branch than the seed's, far away in joint space.
+    branch_search: bool = True
+    #: Iterations from the seed before the branch search is tried.
+    branch_search_after: int = 4
+
+    def check(self) -> None:
+        if self.max_iterations < 1:
+            raise Invalid("max_iterations", self.max_iterations, "an iteration count >= 1")
+        check_positive("damping", self.damping, "a damping factor > 0")
+        check_positive("position_tolerance_m", self.position_tolerance_m, "a tolerance > 0 m")
+        check_positive(
+            "orientation_tolerance_rad", self.orientation_tolerance_rad, "a tolerance > 0 rad"
+        )
+        check_positive("orientation_weight", self.orientation_weight, "a weight > 0 m/rad")
+        if self.branch_search_after < 1:
+            raise Invalid(
+                "branch_search_after", self.branch_search_after, "an iteration count >= 1"
+            )
+        if not self.residual_damping >= 0.0:
+            raise Invalid("residual_damping", self.residual_damping, "a value >= 0")
+        check_positive("max_step_rad", self.max_step_rad, "a step limit > 0 rad")
+        if not 0.0 < self.stall_step_rad < self.max_step_rad:
+            raise Invalid(
+                "stall_step_rad",
+                self.stall_step_rad,
+                f"a value > 0 and below max_step_rad ({self.max_step_rad})",
+            )

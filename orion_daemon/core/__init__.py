@@ -1,0 +1,1 @@
+"""Records, modes and errors every layer shares; imports nothing of the project."""

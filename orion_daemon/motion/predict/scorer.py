@@ -1,0 +1,122 @@
+"""Live self-scoring of a predictor against the navigation fixes that arrive later."""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+
+from orion_daemon.config.schema import Invalid, check_positive
+from orion_daemon.core.records import NavKind, NavSample
+from orion_daemon.motion.predict.base import (
+    _IS_ANGLE,
+    N_AXES,
+    Prediction,
+    _finite,
+    _malformed,
+    wrap_angle,
+)
+
+
+class ResidualScorer:
+    """Live self-scoring: each prediction against the navigation fix that later arrives.
+
+    Call :meth:`record` with every prediction the control loop acts on (made
+    for a future time), and :meth:`score` with every navigation pose fix. A fix
+    at time ``t`` is compared, axis by axis, with the recorded predictions
+    linearly interpolated to ``t`` (only if two recorded predictions bracket
+    ``t`` no more than ``max_match_gap_s`` apart); residual = fix − prediction
+    (angles wrapped into [-π, π)). :meth:`rms` is the RMS residual per axis over
+    the last ``window_s`` seconds of fix time. Memory is bounded by the
+    ``maxlen`` of every deque.
+    """
+
+    def __init__(
+        self,
+        window_s: float = 30.0,
+        *,
+        max_predictions: int = 1024,
+        max_residuals: int = 4096,
+        max_match_gap_s: float = 0.25,
+    ) -> None:
+        check_positive("window_s", window_s, "a window > 0 s")
+        check_positive("max_match_gap_s", max_match_gap_s, "a gap > 0 s")
+        if max_predictions < 2:
+            raise Invalid("max_predictions", max_predictions, "an integer >= 2")
+        if max_residuals < 1:
+            raise Invalid("max_residuals", max_residuals, "an integer >= 1")
+        self.window_s = window_s
+        self.max_match_gap_s = max_match_gap_s
+        self._pred_t: deque[float] = deque(maxlen=max_predictions)
+        self._pred_pose: deque[tuple[float, ...]] = deque(maxlen=max_predictions)
+        self._res: list[deque[tuple[float, float]]] = [
+            deque(maxlen=max_residuals) for _ in range(N_AXES)
+        ]
+        self._latest = -math.inf
+
+    def reset(self) -> None:
+        self._pred_t.clear()
+        self._pred_pose.clear()
+        for d in self._res:
+            d.clear()
+        self._latest = -math.inf
+
+    def record(self, prediction: Prediction) -> None:
+        """Keep a prediction; a newer one for an earlier time supersedes later entries."""
+        t = prediction.t
+        if not math.isfinite(t):
+            return
+        pt = self._pred_t
+        while pt and pt[-1] >= t:
+            pt.pop()
+            self._pred_pose.pop()
+        pt.append(t)
+        self._pred_pose.append(prediction.pose)
+
+    def score(self, sample: NavSample) -> int:
+        """Score one navigation fix; returns how many axes got a residual."""
+        if sample.kind is not NavKind.POSE or _malformed(sample) or not _finite(sample):
+            return 0
+        t = sample.t
+        pt = self._pred_t
+        k = bisect.bisect_left(pt, t)
+        if k == len(pt):
+            return 0
+        t1 = pt[k]
+        if t1 == t:
+            k0, w = k, 0.0
+        elif k == 0:
+            return 0
+        else:
+            t0 = pt[k - 1]
+            if t1 - t0 > self.max_match_gap_s:
+                return 0
+            k0, w = k - 1, (t - t0) / (t1 - t0)
+        pose0 = self._pred_pose[k0]
+        pose1 = self._pred_pose[k0 + 1] if w > 0.0 else pose0
+        for i, z in zip(sample.axes, sample.values, strict=True):
+            predicted = pose0[i] + w * (pose1[i] - pose0[i])
+            r = wrap_angle(z - predicted) if _IS_ANGLE[i] else z - predicted
+            self._res[i].append((t, r))
+        self._latest = max(self._latest, t)
+        # predictions older than this fix can match no later fix, keep one to bracket
+        while len(pt) > 2 and pt[1] <= t:
+            pt.popleft()
+            self._pred_pose.popleft()
+        return len(sample.axes)
+
+    def _in_window(self, i: int) -> list[float]:
+        start = self._latest - self.window_s
+        return [r for (t, r) in self._res[i] if t > start]
+
+    def rms(self) -> tuple[float, ...]:
+        """RMS residual per pose axis over the window; ``nan`` for an axis with none."""
+        out = []
+        for i in range(N_AXES):
+            rs = self._in_window(i)
+            out.append(math.sqrt(sum(r * r for r in rs) / len(rs)) if rs else math.nan)
+        return tuple(out)
+
+    def count(self) -> tuple[int, ...]:
+        """Residuals per pose axis in the window."""
+        return tuple(len(self._in_window(i)) for i in range(N_AXES))

@@ -1,0 +1,1 @@
+"""Benchmarks, simulator front-ends and scripts (run as ``python tools/NAME.py``)."""
