@@ -22,5 +22,7 @@ echo "== mypy --strict"
 .venv/bin/mypy
 echo "== pytest"
 .venv/bin/pytest -q
+echo "== non-editable install"
+bash tools/check_install.sh
 echo "== vcan tier"
 .venv/bin/python tools/vcan_tier.py -q

@@ -197,13 +197,6 @@ class CanEdge:
     def is_open(self) -> bool:
         return bool(self._buses)
 
-    def fileno_of(self, name: str) -> int:
-        """The bus's descriptor (-1 where it has none, e.g. the virtual bus)."""
-        try:
-            return int(self._buses[name].fileno())
-        except NotImplementedError:
-            return -1
-
     # ----------------------------------------------------------------- receive
     def handle_message(self, bus: str, msg: can.Message) -> None:
         """Decode one received frame and pass the record on; never raises."""

@@ -11,11 +11,3 @@ class ConfigError(OrionError):
 
 class BusError(OrionError):
     """A CAN bus could not be opened or used."""
-
-
-class CommandError(OrionError):
-    """A request (mode change, parameter) was refused."""
-
-
-class FaultError(OrionError):
-    """A latched fault that needs an explicit reset."""
