@@ -67,11 +67,18 @@ async def bench_bypass(frames: int) -> list[float]:
     return samples[frames // 10 :]  # drop warm-up
 
 
-def bench_codec(reps: int) -> tuple[float, float]:
+def bench_codec(reps: int, *, fast_path: bool = True) -> tuple[float, float]:
+    """Median decode and encode time per frame over every role, s.
+
+    ``fast_path=False`` runs the same codec with cantools' own packing for every
+    frame (no ``_Layout``): the figure the fast path has to beat to be kept.
+    """
     cfg = load_config(REPO / "hwconfig" / "orion7p.yaml")
     from orion_daemon.can.codec import Codec
 
     codec = Codec.from_config(cfg)
+    if not fast_path:
+        codec = Codec({k: dataclasses.replace(v, layout=None) for k, v in codec.specs.items()})
     dec, enc = [], []
     for role in ROLE_SIGNALS:
         values = [0.0] * len(ROLE_SIGNALS[role])
@@ -95,11 +102,14 @@ def main() -> int:
     configure_logging("warning", force_json=True)
     samples = asyncio.run(bench_bypass(args.frames))
     dec, enc = bench_codec(max(1000, args.frames // 10))
+    dec_ct, enc_ct = bench_codec(max(1000, args.frames // 10), fast_path=False)
     result = {
         "bypass_p50_us": round(1e6 * statistics.median(samples), 1),
         "bypass_p99_us": round(1e6 * percentile(samples, 0.99), 1),
         "decode_us": round(1e6 * dec, 2),
         "encode_us": round(1e6 * enc, 2),
+        "decode_cantools_us": round(1e6 * dec_ct, 2),
+        "encode_cantools_us": round(1e6 * enc_ct, 2),
     }
     if args.json:
         print(json.dumps(result))
@@ -109,7 +119,11 @@ def main() -> int:
             f"p50 {result['bypass_p50_us']} µs, p99 {result['bypass_p99_us']} µs"
             " (target p99 < 200)"
         )
-        print(f"codec per frame: decode {result['decode_us']} µs, encode {result['encode_us']} µs")
+        print(
+            f"codec per frame: decode {result['decode_us']} µs, encode {result['encode_us']} µs"
+            f" (cantools' own packing: {result['decode_cantools_us']} / "
+            f"{result['encode_cantools_us']} µs)"
+        )
     return 0
 
 

@@ -113,11 +113,14 @@ class _Layout:
     """Bit packing of a frame whose signals are all little-endian integers.
 
     cantools compiles a general codec per message; for the daemon's layouts a
-    shift-and-mask over one 64-bit integer is four times cheaper, and the
+    shift-and-mask over one 64-bit integer does the same packing, and the
     scaling still goes through each signal's own cantools conversion object, so
     the results are identical (``tests/test_codec.py`` checks that against
-    cantools on random frames). Frames with big-endian or IEEE-float signals
-    keep the cantools path.
+    cantools on random frames). It is kept because it pays on the command path
+    (three encodes per output tick): ``tools/bench_bypass.py`` prints both,
+    ``encode_us`` against ``encode_cantools_us`` (measured on a busy 2-core machine:
+    encode 17.2 against 26.8 µs, decode 17.1 against 19.9 µs per frame).
+    Frames with big-endian or IEEE-float signals keep the cantools path.
     """
 
     def __init__(self, fields: Sequence[_Field]) -> None:
