@@ -359,6 +359,6 @@ async def test_tunables_are_validated_and_reach_the_controller(channel_prefix: s
             params.set("gain", 1.0)
         run = Run(h, vehicle_6dof)
         await engage(run)
-        with pytest.raises(ValueError, match="cannot switch while compensating"):
+        with pytest.raises(ValueError, match="cannot change while compensating"):
             params.set("predictor", "paper")
         assert params.get("predictor") == "kalman"

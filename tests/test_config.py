@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
 
 from orion_daemon.config.load import load_config
+from orion_daemon.config.overrides import virtual_buses
+from orion_daemon.config.schema import Invalid
+from orion_daemon.config.tunables import TUNABLES, TunableSpec
 from orion_daemon.core.errors import ConfigError
 from orion_daemon.main import check_hardware
 
@@ -166,3 +171,31 @@ def test_check_fails_with_the_message(hw: Path) -> None:
     assert r.stderr.strip() == (
         f"orion-daemon: error: {hw}: tasks.status_hz: got 0.0, expected a rate > 0 Hz"
     )
+
+
+def test_a_tunable_out_of_range_in_the_file_names_the_socket_range(hw: Path) -> None:
+    edit(hw, lambda d: d["compensation"].update(fade_s=20.0))
+    expect_error(hw, "compensation.fade_s", "20.0", "a number in [0.05, 10.0] s")
+
+
+@pytest.mark.parametrize("spec", [s for s in TUNABLES if s.high is not None], ids=lambda s: s.name)
+def test_every_tunable_has_one_range_for_the_file_and_the_socket(spec: TunableSpec) -> None:
+    """Just past its high end, a tunable is refused by the loader's check() and by the socket."""
+    from orion_daemon.runtime.clock import VirtualClock
+    from orion_daemon.runtime.daemon import Daemon
+
+    cfg = load_config(HW / "orion7p.yaml")
+    assert spec.high is not None
+    over = spec.high + 1.0
+    section: Any = {
+        "predictor.paper": cfg.predictor.paper,
+        "predictor.kalman": cfg.predictor.kalman,
+        "compensation": cfg.compensation,
+    }[spec.section]
+    bad = dataclasses.replace(section, **{spec.field: over})
+    with pytest.raises(Invalid, match=re.escape(spec.describe())):
+        bad.check()
+    daemon = Daemon(cfg, VirtualClock(), buses=virtual_buses(cfg, f"tun-{spec.name}"))
+    with pytest.raises(ValueError, match=re.escape(spec.describe())):
+        daemon.params().set(spec.name, over)
+    assert daemon.params().get(spec.name) == getattr(section, spec.field)

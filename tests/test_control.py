@@ -22,6 +22,7 @@ from typing import Any
 import pytest
 
 from orion_daemon.config.model import ControlConfig
+from orion_daemon.config.tunables import TunableSpec
 from orion_daemon.control.protocol import PROTOCOL_VERSION, encode_line
 from orion_daemon.control.server import ControlServer, ControlSocketError
 from orion_daemon.core.modes import Mode
@@ -140,14 +141,8 @@ def give_position(h: Harness) -> None:
 
 
 def probe_tunable(store: dict[str, float]) -> Tunable:
-    return Tunable(
-        "probe_gain",
-        "a test probe",
-        get=lambda: store["v"],
-        apply=lambda v: store.__setitem__("v", v),
-        low=0.0,
-        high=1.0,
-    )
+    spec = TunableSpec("probe_gain", "test", "v", "a test probe", low=0.0, high=1.0)
+    return Tunable(spec, get=lambda: store["v"], apply=lambda v: store.__setitem__("v", v))
 
 
 # ---------------------------------------------------------------- socket file

@@ -33,6 +33,7 @@ from orion_daemon.cli.main import main
 from orion_daemon.cli.status import render_status
 from orion_daemon.cli.watch import LEAVE
 from orion_daemon.config.model import ControlConfig
+from orion_daemon.config.tunables import TunableSpec
 from orion_daemon.control.server import ControlServer
 from orion_daemon.core.modes import Mode
 from orion_daemon.runtime.daemon import Daemon
@@ -60,22 +61,23 @@ class ProbeDaemon(Daemon):
         self.probe_params = ParamRegistry()
         self.probe_params.register(
             Tunable(
-                "probe_gain",
-                "a test gain",
+                TunableSpec("probe_gain", "test", "gain", "a test gain", low=0.0, high=1.0),
                 get=lambda: self.probe["gain"],
                 apply=lambda v: self.probe.__setitem__("gain", v),
-                low=0.0,
-                high=1.0,
             )
         )
         self.probe_params.register(
             Tunable(
-                "probe_shape",
-                "a test choice",
+                TunableSpec(
+                    "probe_shape",
+                    "test",
+                    "shape",
+                    "a test choice",
+                    kind=str,
+                    choices=("sine", "square"),
+                ),
                 get=lambda: self.probe["shape"],
                 apply=lambda v: self.probe.__setitem__("shape", v),
-                kind=str,
-                choices=("sine", "square"),
             )
         )
 

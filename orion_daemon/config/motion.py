@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from orion_daemon.config.schema import Invalid, check_positive
+from orion_daemon.config.tunables import check_section
 
 
 def _check_nonneg(key: str, value: float, unit: str) -> None:
@@ -40,7 +41,7 @@ class PaperParams:
     min_fixes: int = 3
 
     def check(self) -> None:
-        _check_nonneg("horizon_s", self.horizon_s, "s")
+        check_section("predictor.paper", self)
         _check_nonneg("latency_s", self.latency_s, "s")
         if not 0.0 < self.accel_alpha <= 1.0:
             raise Invalid("accel_alpha", self.accel_alpha, "a value in (0, 1]")
@@ -109,6 +110,7 @@ class KalmanParams:
     horizon_s: float = 1.0
 
     def check(self) -> None:
+        check_section("predictor.kalman", self)
         if self.model not in ("harmonic", "ca"):
             raise Invalid("model", self.model, "one of 'harmonic', 'ca'")
         check_positive("sigma_position_m", self.sigma_position_m, "a σ > 0 m")
@@ -149,8 +151,6 @@ class KalmanParams:
             check_positive(key, getattr(self, key), "a σ > 0")
         if self.min_fixes < 1:
             raise Invalid("min_fixes", self.min_fixes, "an integer >= 1")
-        _check_nonneg("latency_s", self.latency_s, "s")
-        _check_nonneg("horizon_s", self.horizon_s, "s")
 
     @property
     def lookahead_s(self) -> float:
@@ -166,6 +166,7 @@ class PredictorConfig:
     kalman: KalmanParams = field(default_factory=KalmanParams)
 
     def check(self) -> None:
+        check_section("predictor", self)
         self.paper.check()
         self.kalman.check()
 
@@ -214,10 +215,7 @@ class CompensationParams:
     proportional_kd: float = 0.0
 
     def check(self) -> None:
-        if not self.ik_rate_bound >= 0.0:
-            raise Invalid("ik_rate_bound", self.ik_rate_bound, "a factor >= 0 (0: off)")
-        check_positive("fade_s", self.fade_s, "a fade time > 0 s")
-        check_positive("return_tolerance_rad", self.return_tolerance_rad, "a tolerance > 0 rad")
+        check_section("compensation", self)
         if not self.feedforward_damping >= 0.0:
             raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
         check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
@@ -225,7 +223,6 @@ class CompensationParams:
             raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
         if self.output not in ("ruckig", "proportional"):
             raise Invalid("output", self.output, "one of 'ruckig', 'proportional'")
-        check_positive("proportional_gain", self.proportional_gain, "a gain > 0 1/s")
         if not self.proportional_kd >= 0.0:
             raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
 

@@ -20,6 +20,7 @@ import structlog
 from orion_daemon.can.codec import Codec, CounterCheck
 from orion_daemon.can.edge import CanEdge
 from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.config.tunables import TUNABLES, TunableSpec
 from orion_daemon.core.modes import INITIAL_MODE, Mode, Status, status_names, transition_refusal
 from orion_daemon.core.records import (
     ArmFeedbackAux,
@@ -520,62 +521,51 @@ class Daemon:
         }
 
     def _register_params(self) -> None:
+        """Every tunable of the config's table, read from and applied to the live sections.
+
+        A change is applied by replacing the section with ``dataclasses.replace``
+        and running its ``check()``, the same validation the config file gets.
+        """
         ctl = self.controller
-        reg = self._params
 
-        def set_predictor(kind: str) -> None:
-            if self.mode == Mode.COMPENSATED:
-                raise ValueError("predictor: cannot switch while compensating (bypass first)")
-            ctl.set_predictor(dataclasses.replace(ctl.predictor_cfg, kind=kind))  # type: ignore[arg-type]
+        sections: dict[str, Callable[[], object]] = {
+            "predictor": lambda: ctl.predictor_cfg,
+            "predictor.paper": lambda: ctl.predictor_cfg.paper,
+            "predictor.kalman": lambda: ctl.predictor_cfg.kalman,
+            "compensation": lambda: ctl.params,
+        }
 
-        def set_kalman(**changes: Any) -> None:
-            if self.mode == Mode.COMPENSATED:
-                raise ValueError("kalman parameters: cannot change while compensating")
-            kalman = dataclasses.replace(ctl.predictor_cfg.kalman, **changes)
-            kalman.check()
-            ctl.set_predictor(dataclasses.replace(ctl.predictor_cfg, kalman=kalman))
+        def get(spec: TunableSpec) -> Callable[[], Any]:
+            section = sections[spec.section]
+            return lambda: getattr(section(), spec.field)
 
-        def set_comp(**changes: Any) -> None:
-            ctl.params = dataclasses.replace(ctl.params, **changes)
+        def apply(spec: TunableSpec) -> Callable[[Any], None]:
+            def set_value(value: Any) -> None:
+                changes = {spec.field: value}
+                if spec.section == "compensation":
+                    params = dataclasses.replace(ctl.params, **changes)
+                    params.check()
+                    ctl.params = params
+                elif spec.section == "predictor.paper":
+                    ctl.set_paper_params(**changes)
+                elif self.mode == Mode.COMPENSATED:
+                    raise ValueError(
+                        f"{spec.name}: cannot change while compensating (a new predictor "
+                        "needs warm-up; bypass first)"
+                    )
+                elif spec.section == "predictor.kalman":
+                    kalman = dataclasses.replace(ctl.predictor_cfg.kalman, **changes)
+                    kalman.check()
+                    ctl.set_predictor(dataclasses.replace(ctl.predictor_cfg, kalman=kalman))
+                else:
+                    cfg = dataclasses.replace(ctl.predictor_cfg, **{spec.field: value})
+                    cfg.check()
+                    ctl.set_predictor(cfg)
 
-        paper = ctl.set_paper_params
-        table: list[tuple[str, str, Callable[[], Any], Callable[[Any], None], dict[str, Any]]] = [
-            ("predictor", "vehicle-motion predictor", lambda: ctl.predictor_cfg.kind,
-             set_predictor, {"kind": str, "choices": ("paper", "kalman")}),
-            ("mu", "paper predictor: velocity term weight μ", lambda: ctl.predictor_cfg.paper.mu,
-             lambda v: paper(mu=v), {"low": 0.0, "high": 5.0}),
-            ("lam", "paper predictor: acceleration term weight λ",
-             lambda: ctl.predictor_cfg.paper.lam, lambda v: paper(lam=v),
-             {"low": -5.0, "high": 5.0}),
-            ("paper_horizon_s", "paper predictor: prediction horizon Δt",
-             lambda: ctl.predictor_cfg.paper.horizon_s, lambda v: paper(horizon_s=v),
-             {"low": 0.0, "high": 3.0, "unit": "s"}),
-            ("kalman_horizon_s", "kalman predictor: prediction horizon",
-             lambda: ctl.predictor_cfg.kalman.horizon_s, lambda v: set_kalman(horizon_s=v),
-             {"low": 0.0, "high": 3.0, "unit": "s"}),
-            ("kalman_latency_s", "kalman predictor: command latency",
-             lambda: ctl.predictor_cfg.kalman.latency_s, lambda v: set_kalman(latency_s=v),
-             {"low": 0.0, "high": 1.0, "unit": "s"}),
-            ("fade_s", "compensation fade time on navigation loss/return",
-             lambda: ctl.params.fade_s, lambda v: set_comp(fade_s=v),
-             {"low": 0.05, "high": 10.0, "unit": "s"}),
-            ("return_tolerance_rad", "compensated->bypass hand-over tolerance",
-             lambda: ctl.params.return_tolerance_rad,
-             lambda v: set_comp(return_tolerance_rad=v),
-             {"low": 1e-4, "high": 0.05, "unit": "rad"}),
-            ("feedforward", "velocity/acceleration feed-forward through J⁺",
-             lambda: ctl.params.feedforward, lambda v: set_comp(feedforward=v),
-             {"kind": bool}),
-            ("proportional_gain", "output stage: joint speed per angle delta (proportional output)",
-             lambda: ctl.params.proportional_gain, lambda v: set_comp(proportional_gain=v),
-             {"low": 0.1, "high": 20.0, "unit": "1/s"}),
-            ("ik_rate_bound",
-             "IK step bound, in compensation cycles at the joint velocity limits (0: off)",
-             lambda: ctl.params.ik_rate_bound, lambda v: set_comp(ik_rate_bound=v),
-             {"low": 0.0, "high": 10.0}),
-        ]  # fmt: skip
-        for name, doc, get, apply, options in table:
-            reg.register(Tunable(name, doc, get, apply, **options))
+            return set_value
+
+        for spec in TUNABLES:
+            self._params.register(Tunable(spec, get(spec), apply(spec)))
 
     async def run(
         self,

@@ -1,61 +1,60 @@
-"""Tunable parameters: names, ranges, and validated get/set, for the control socket.
+"""Tunable parameters on the control socket: the config's table, bound to a running daemon.
 
-Each tunable is registered once with its range (or choices) and the functions
-that read and apply it; ``set`` validates before anything changes, so a bad
-value is refused with a message naming the parameter, the value and the range.
+Each tunable is a :class:`~orion_daemon.config.tunables.TunableSpec` (name,
+range or choices, the configuration field it is) plus the functions that read
+and apply it in the running daemon; ``set`` validates before anything changes,
+so a bad value is refused with a message naming the parameter, the value and
+the range, the same range the config loader enforces.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-Value = float | int | str | bool
+from orion_daemon.config.tunables import TunableSpec, Value
 
 
 @dataclass(frozen=True, slots=True)
 class Tunable:
-    name: str
-    doc: str
+    spec: TunableSpec
     get: Callable[[], Value]
     apply: Callable[[Any], None]
-    kind: type = float
-    low: float | None = None
-    high: float | None = None
-    choices: tuple[str, ...] = ()
-    unit: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def doc(self) -> str:
+        return self.spec.doc
+
+    @property
+    def kind(self) -> type:
+        return self.spec.kind
+
+    @property
+    def low(self) -> float | None:
+        return self.spec.low
+
+    @property
+    def high(self) -> float | None:
+        return self.spec.high
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        return self.spec.choices
+
+    @property
+    def unit(self) -> str:
+        return self.spec.unit
 
     def describe(self) -> str:
-        if self.choices:
-            return "one of " + ", ".join(self.choices)
-        if self.kind is bool:
-            return "true or false"
-        kind = "an integer" if self.kind is int else "a number"
-        return f"{kind} in [{self.low}, {self.high}]" + (f" {self.unit}" if self.unit else "")
+        return self.spec.describe()
 
     def validate(self, value: Any) -> Value:
-        """The value converted to the parameter's type; ValueError names what was wrong."""
-        bad = ValueError(f"{self.name}: got {value!r}, expected {self.describe()}")
-        if self.choices:
-            if not isinstance(value, str) or value not in self.choices:
-                raise bad
-            return value
-        if self.kind is bool:
-            if not isinstance(value, bool):
-                raise bad
-            return value
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise bad
-        if self.kind is int and (not float(value).is_integer()):
-            raise bad
-        v: float | int = int(value) if self.kind is int else float(value)
-        if not math.isfinite(v):
-            raise bad
-        if (self.low is not None and v < self.low) or (self.high is not None and v > self.high):
-            raise bad
-        return v
+        return self.spec.validate(value)
 
 
 class ParamRegistry:
