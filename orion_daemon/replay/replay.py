@@ -41,7 +41,7 @@ import dataclasses
 import itertools
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ import structlog
 from orion_daemon.can.codec import Codec
 from orion_daemon.can.logfile import BusPort, LogWriter, RawFrame
 from orion_daemon.config.model import Config
+from orion_daemon.config.overrides import virtual_buses
 from orion_daemon.core.modes import INITIAL_MODE, Mode
 from orion_daemon.core.records import CommandAux, CommandHalf, MasterAux, StatusRecord
 from orion_daemon.replay.log import (
@@ -205,6 +206,41 @@ def _apply_mode(daemon: Daemon, target: Mode) -> tuple[bool, str]:
 _replay_ids = itertools.count()
 
 
+async def _play(
+    clock: VirtualClock, port: BusPort, inputs: Sequence[tuple[float, LogFrame]]
+) -> None:
+    """Put each input frame on its bus at its (snapped) time."""
+    i = 0
+    while i < len(inputs):
+        t = inputs[i][0]
+        await clock.sleep_until(t)
+        while i < len(inputs) and inputs[i][0] <= t:
+            port.send(inputs[i][1].bus, inputs[i][1].frame)
+            i += 1
+
+
+async def _follow(
+    clock: VirtualClock, daemon: Daemon, change: _ModeChange, events: list[ModeEvent]
+) -> None:
+    """Ask the replay daemon for a recorded mode change at its instant (see the module doc)."""
+    name = change.target.name.lower()
+    if change.by_switch:
+        # The daemon reacts to the replayed CompRequest edge itself; check just after.
+        await clock.sleep_until(change.t + SNAP_S)
+        if daemon.mode == change.target:
+            events.append(ModeEvent(change.t, name, "switch", True, "by the master's switch"))
+            return
+        ok, msg = _apply_mode(daemon, change.target)
+        events.append(ModeEvent(clock.now(), name, "scripted", ok, f"switch missed; {msg}"))
+        return
+    for t in [change.t, *change.retries]:
+        await clock.sleep_until(t)
+        ok, msg = _apply_mode(daemon, change.target)
+        events.append(ModeEvent(t, name, "scripted", ok, msg))
+        if ok:
+            return
+
+
 async def replay_async(
     cfg: Config,
     log: ReplayLog,
@@ -224,11 +260,7 @@ async def replay_async(
     codec = Codec.from_config(cfg)
     snap = _Snapper(cfg, codec)
     status_id = codec.frame_id(STATUS_ROLE)
-    tag = f"replay{os.getpid()}-{next(_replay_ids)}"
-    buses = {
-        name: dataclasses.replace(b, interface="virtual", channel=f"{tag}-{name}")
-        for name, b in cfg.can.buses.items()
-    }
+    buses = virtual_buses(cfg, f"replay{os.getpid()}-{next(_replay_ids)}")
     clock = VirtualClock()
     quiet = daemon_log if daemon_log is not None else structlog.get_logger("orion.replay")
     daemon = Daemon(cfg, clock, buses=buses, log=quiet)
@@ -254,33 +286,6 @@ async def replay_async(
     events: list[ModeEvent] = []
     t_end = snap(log.last_us - origin)
 
-    async def play() -> None:
-        i = 0
-        while i < len(inputs):
-            t = inputs[i][0]
-            await clock.sleep_until(t)
-            while i < len(inputs) and inputs[i][0] <= t:
-                port.send(inputs[i][1].bus, inputs[i][1].frame)
-                i += 1
-
-    async def follow(change: _ModeChange) -> None:
-        name = change.target.name.lower()
-        if change.by_switch:
-            # The daemon reacts to the replayed CompRequest edge itself; check just after.
-            await clock.sleep_until(change.t + SNAP_S)
-            if daemon.mode == change.target:
-                events.append(ModeEvent(change.t, name, "switch", True, "by the master's switch"))
-                return
-            ok, msg = _apply_mode(daemon, change.target)
-            events.append(ModeEvent(clock.now(), name, "scripted", ok, f"switch missed; {msg}"))
-            return
-        for t in [change.t, *change.retries]:
-            await clock.sleep_until(t)
-            ok, msg = _apply_mode(daemon, change.target)
-            events.append(ModeEvent(t, name, "scripted", ok, msg))
-            if ok:
-                return
-
     daemon.open()
     try:
         port.open()
@@ -291,8 +296,8 @@ async def replay_async(
     clock.add_pump(port.pump)
     stop = asyncio.Event()
     # Mode followers first: at a shared instant they run ahead of the daemon's ticks.
-    helpers = [asyncio.create_task(follow(c), name="mode") for c in changes]
-    helpers.append(asyncio.create_task(play(), name="play"))
+    helpers = [asyncio.create_task(_follow(clock, daemon, c, events), name="mode") for c in changes]
+    helpers.append(asyncio.create_task(_play(clock, port, inputs), name="play"))
     runner = asyncio.create_task(daemon.run(stop, receive=False), name="daemon")
     try:
         await clock.run_until(t_end)
