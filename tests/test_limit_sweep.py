@@ -12,18 +12,17 @@ calibrated (faster) profile must not be worse than the mock-up.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import pytest
 
-from orion_daemon.config import Config
-from orion_daemon.sim.cosim import paper_controller, run_cosim
+from orion_daemon.config.model import Config
+from orion_daemon.sim.cosim import Controller, paper_controller, run_cosim
+from orion_daemon.sim.paths import SCENARIOS
 from orion_daemon.sim.plant import PlantParams
 from orion_daemon.sim.profile import load_profile_config, load_profile_plant, profile_scenario
 from orion_daemon.sim.scenario import load_scenario
 
-REPO = Path(__file__).resolve().parents[1]
-SCENARIO = REPO / "tools" / "scenarios" / "paper_r20_20_00_s20.yaml"
+SCENARIO = SCENARIOS / "paper_r20_20_00_s20.yaml"
 DURATION_S = 20.0  # three quarters of a period after engaging at 2 s
 
 
@@ -49,7 +48,7 @@ def _scaled(factor: float, accel_too: bool = True) -> tuple[Config, PlantParams]
 
 def _rms(cfg: Config, plant: PlantParams, controller: str, profile: str = "mockup") -> float:
     scenario = profile_scenario(profile, load_scenario(SCENARIO))  # type: ignore[arg-type]
-    ctl = paper_controller() if controller == "paper" else "ours"
+    ctl: Controller = paper_controller() if controller == "paper" else "ours"
     res = run_cosim(cfg, scenario, controller=ctl, duration_s=DURATION_S, plant_params=plant)
     assert res.engage is not None
     assert res.engage.ok

@@ -3,7 +3,7 @@
 
 The paper measured its method (eq. 1 predictor, eq. 2 target, PD speed
 controller) on the real Orion 7P at the DFKI gantry testbed; ``table_row`` in
-each ``tools/scenarios/paper_*.yaml`` holds its published RMS deviation x/y/z.
+each ``orion_daemon/sim/scenarios/paper_*.yaml`` holds its published RMS deviation x/y/z.
 Our simulator runs the same method (``paper_controller()``, one μ/λ/gain set
 for every row, ``PAPER_TUNED``) against a plant; this script varies the
 *plant* — never the method, never a row — until the simulated deviations
@@ -49,21 +49,21 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orion_daemon.config import Config  # noqa: E402
-from orion_daemon.limits import JointLimit  # noqa: E402
-from orion_daemon.logs import configure_logging  # noqa: E402
-from orion_daemon.sim.cosim import paper_controller, run_cosim  # noqa: E402
-from orion_daemon.sim.plant import PlantParams  # noqa: E402
-from orion_daemon.sim.profile import (  # noqa: E402
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.model import Config
+from orion_daemon.runtime.logs import configure_logging
+from orion_daemon.sim.cosim import paper_controller, run_cosim
+from orion_daemon.sim.paths import SCENARIOS
+from orion_daemon.sim.plant import PlantParams
+from orion_daemon.sim.profile import (
     PROFILES,
     ProfileName,
     load_profile_config,
     load_profile_plant,
     profile_scenario,
 )
-from orion_daemon.sim.scenario import load_scenario  # noqa: E402
+from orion_daemon.sim.scenario import load_scenario
 
-SCENARIOS = REPO / "tools" / "scenarios"
 TABLE1 = (
     "paper_r10_10_10_s02",
     "paper_r10_10_10_s05",

@@ -25,15 +25,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from orion_daemon.config import Config, load_config
-from orion_daemon.errors import ConfigError
-from orion_daemon.limits import JointLimit
-from orion_daemon.schema import check_range, load_dataclass, read_yaml
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.config.schema import check_range, load_dataclass, read_yaml
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.sim.paths import HWCONFIG
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario
-
-REPO = Path(__file__).resolve().parents[2]
-HWCONFIG = REPO / "hwconfig"
 
 ProfileName = Literal["mockup", "dfki"]
 PROFILES: tuple[ProfileName, ...] = ("mockup", "dfki")
