@@ -14,14 +14,20 @@ Imperfections, all configured in :class:`NavSensorParams`:
   always returns them sorted by delivery time);
 * dropouts: a probability per fix, and burst outages (start, duration);
 * outliers: with a probability, a jump of ``outlier_position_m`` in a random
-  direction (and ``outlier_angle_rad`` on each angle with a random sign);
+  direction (and ``outlier_angle_rad`` on each angle with a random sign); with
+  ``outlier_position_max_m`` set, each outlier's size is drawn log-uniformly
+  in ``[outlier_position_m, outlier_position_max_m]`` (a 0.2 m glitch as likely
+  as a 2 m one, per factor of size);
 * quantisation of the reported values (1 mm / 0.01° by default);
-* a DVL at its own rate: vehicle-frame linear velocity with noise.
+* a DVL at its own rate: vehicle-frame linear velocity with noise and a
+  constant vehicle-frame bias (``bias_mps``, a misaligned or miscalibrated DVL).
 
-Determinism: the pose stream and the DVL stream each draw from their own
-generator spawned from the seed, and every sample draws the same count of
-numbers whether it is dropped or not, so the output depends on the seed and
-the parameters only, never on how often ``due`` is called.
+Determinism: the pose stream, the DVL stream and the outlier sizes each draw
+from their own generator spawned from the seed, and every sample draws the
+same count of numbers whether it is dropped or not, so the output depends on
+the seed and the parameters only, never on how often ``due`` is called. (The
+outlier-size stream is a third child of the seed: the first two, and so every
+scenario without a size range, are unchanged by it.)
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from orion_daemon.records import NavKind, NavSample
-from orion_daemon.schema import check_positive, check_range
+from orion_daemon.schema import Invalid, check_positive, check_range
 from orion_daemon.sim.vehicle import VehicleMotion, body_linear_velocity
 
 Triple = tuple[float, float, float]
@@ -58,10 +64,14 @@ class DvlParams:
     sigma_mps: float = 0.005
     latency_s: float = 0.0
     quantum_mps: float = 0.001
+    #: Constant error of every sample in the vehicle frame, m/s.
+    bias_mps: Triple = (0.0, 0.0, 0.0)
 
     def check(self) -> None:
         check_range("rate_hz", self.rate_hz, 0.01, 1000.0, "Hz")
         check_range("sigma_mps", self.sigma_mps, 0.0, 10.0, "m/s")
+        for i, b in enumerate(self.bias_mps):
+            check_range(f"bias_mps[{i}]", b, -1.0, 1.0, "m/s")
         check_range("latency_s", self.latency_s, 0.0, 10.0, "s")
         check_range("quantum_mps", self.quantum_mps, 0.0, 1.0, "m/s (0: no quantisation)")
 
@@ -80,6 +90,9 @@ class NavSensorParams:
     outages: tuple[Outage, ...] = ()
     outlier_probability: float = 0.0
     outlier_position_m: float = 1.0
+    #: None: every outlier is ``outlier_position_m``; else sizes are log-uniform
+    #: in [outlier_position_m, outlier_position_max_m].
+    outlier_position_max_m: float | None = None
     outlier_angle_rad: float = 0.0
     quantum_position_m: float = 0.001
     quantum_angle_rad: float = 0.00017453292519943296  # 0.01°
@@ -95,6 +108,20 @@ class NavSensorParams:
         check_range("dropout_probability", self.dropout_probability, 0.0, 1.0)
         check_range("outlier_probability", self.outlier_probability, 0.0, 1.0)
         check_range("outlier_position_m", self.outlier_position_m, 0.0, 1000.0, "m")
+        if self.outlier_position_max_m is not None:
+            if not self.outlier_position_m > 0:
+                raise Invalid(
+                    "outlier_position_m",
+                    self.outlier_position_m,
+                    "a size > 0 m when outlier_position_max_m is set (log-uniform range)",
+                )
+            check_range(
+                "outlier_position_max_m",
+                self.outlier_position_max_m,
+                self.outlier_position_m,
+                1000.0,
+                "m (from outlier_position_m up)",
+            )
         check_range("outlier_angle_rad", self.outlier_angle_rad, 0.0, math.pi, "rad")
         check_range("quantum_position_m", self.quantum_position_m, 0.0, 1.0, "m (0: none)")
         check_range("quantum_angle_rad", self.quantum_angle_rad, 0.0, 0.1, "rad (0: none)")
@@ -140,9 +167,10 @@ class NavSensor:
     def __init__(self, motion: VehicleMotion, params: NavSensorParams, seed: int) -> None:
         self.motion = motion
         self.params = params
-        pose_seq, dvl_seq = np.random.SeedSequence(seed).spawn(2)
+        pose_seq, dvl_seq, size_seq = np.random.SeedSequence(seed).spawn(3)
         self._pose_rng = np.random.default_rng(pose_seq)
         self._dvl_rng = np.random.default_rng(dvl_seq)
+        self._size_rng = np.random.default_rng(size_seq)
         self._pose_k = 0
         self._dvl_k = 0
         self._pending: list[tuple[float, int, NavOutput]] = []
@@ -160,6 +188,7 @@ class NavSensor:
         direction = rng.standard_normal(3)
         signs = np.where(rng.random(3) < 0.5, -1.0, 1.0)
         u_jitter = rng.random()
+        u_size = self._size_rng.random() if p.outlier_position_max_m is not None else 0.0
         if u_drop < p.dropout_probability or any(
             o.start_s <= tm < o.start_s + o.duration_s for o in p.outages
         ):
@@ -171,7 +200,10 @@ class NavSensor:
         outlier = bool(u_out < p.outlier_probability)
         if outlier:
             norm = float(np.linalg.norm(direction)) or 1.0
-            pos = pos + direction / norm * p.outlier_position_m
+            size = p.outlier_position_m
+            if p.outlier_position_max_m is not None:
+                size *= (p.outlier_position_max_m / p.outlier_position_m) ** u_size
+            pos = pos + direction / norm * size
             att = att + signs * p.outlier_angle_rad
             self.outliers += 1
         td = tm + p.latency_s + u_jitter * p.latency_jitter_s
@@ -186,7 +218,7 @@ class NavSensor:
     def _dvl_sample(self, tm: float, dvl: DvlParams) -> NavOutput:
         noise = self._dvl_rng.standard_normal(3)
         v = body_linear_velocity(self.motion.pose(tm), self.motion.velocity(tm))
-        v = v + noise * dvl.sigma_mps
+        v = v + noise * dvl.sigma_mps + np.asarray(dvl.bias_mps)
         return NavOutput(
             t_measured=tm,
             t_delivered=tm + dvl.latency_s,

@@ -4,8 +4,14 @@ A scenario is one YAML file in ``tools/scenarios/`` loaded strictly into the
 frozen :class:`Scenario` (unknown keys, wrong types and broken rules are a
 :class:`~orion_daemon.errors.ConfigError` naming file, key and value). The
 ``vehicle`` mapping is a tagged union chosen by its ``type`` key
-(``sinusoid``, ``sinusoid6dof`` or ``drift``); ``type`` is read first so that
-an error inside the chosen variant names the exact key.
+(``sinusoid``, ``sinusoid6dof``, ``drift`` or ``irregular``); ``type`` is read
+first so that an error inside the chosen variant names the exact key.
+
+``irregular`` is the general form a real ROV needs: sines on world axes
+(x, y, z, roll, pitch, yaw; a heave swell is a sine on z) and on the vehicle's
+own axes (surge, sway, heave: displacements along the vehicle's nose, side
+and up, turned with its attitude), each with its explicit phase, plus an
+optional smooth random walk bounded by a box (:class:`RandomWalkSpec`).
 
 Units in scenario files: metres, m/s, seconds; angles of the vehicle's
 attitude motion in degrees (``*_deg``), everything else in radians
@@ -34,6 +40,8 @@ from orion_daemon.sim.master import MasterArm, MasterParams
 from orion_daemon.sim.navsensor import NavSensor, NavSensorParams
 from orion_daemon.sim.vehicle import (
     PAPER_PHASES,
+    IrregularMotion,
+    RandomWalk,
     Sinusoid6Dof,
     SinusoidMotion,
     StationKeepingDrift,
@@ -146,11 +154,86 @@ class DriftVehicle:
             check_positive(f"box_deg[{i}]", b, "a box half-width > 0°")
 
 
-VehicleSpec = SinusoidVehicle | Sinusoid6DofVehicle | DriftVehicle
-_VEHICLE_TYPES: dict[str, type[SinusoidVehicle | Sinusoid6DofVehicle | DriftVehicle]] = {
+MotionAxisName = Literal[
+    "x", "y", "z", "roll", "pitch", "yaw", "surge", "sway", "heave"
+]  # fmt: skip
+BODY_AXES = ("surge", "sway", "heave")
+
+
+@dataclass(frozen=True, slots=True)
+class MotionSine:
+    """``amplitude·sin(2π t / period_s + phase_rad)`` on one axis.
+
+    World axes x, y, z (m) and roll, pitch, yaw (°); body axes surge, sway,
+    heave (m, along the vehicle's own x, y, z). The phase has no default: a
+    sum of sines is only defined with its phases.
+    """
+
+    axis: MotionAxisName
+    amplitude: float
+    period_s: float
+    phase_rad: float
+
+    def check(self) -> None:
+        angle = self.axis in ("roll", "pitch", "yaw")
+        if angle:
+            check_range("amplitude", self.amplitude, 0.0, 45.0, "°")
+        else:
+            check_range("amplitude", self.amplitude, 0.0, 5.0, "m")
+        check_range("period_s", self.period_s, 0.5, 3600.0, "s")
+        check_range("phase_rad", self.phase_rad, -2.0 * math.pi, 2.0 * math.pi, "rad")
+
+
+@dataclass(frozen=True, slots=True)
+class RandomWalkSpec:
+    """A smooth random walk on all six world axes (:class:`~orion_daemon.sim.vehicle.RandomWalk`).
+
+    ``sigma_mps`` / ``sigma_dps``: stationary σ of the wander rate (x, y, z in
+    m/s; roll, pitch, yaw in °/s); ``tau_s``: its correlation time; ``box_*``:
+    the walk's half-width bound per axis (it saturates smoothly there).
+    """
+
+    sigma_mps: Triple
+    sigma_dps: Triple
+    tau_s: float
+    box_m: Triple
+    box_deg: Triple
+
+    def check(self) -> None:
+        for i, v in enumerate(self.sigma_mps):
+            check_range(f"sigma_mps[{i}]", v, 0.0, 1.0, "m/s")
+        for i, v in enumerate(self.sigma_dps):
+            check_range(f"sigma_dps[{i}]", v, 0.0, 10.0, "°/s")
+        check_range("tau_s", self.tau_s, 0.1, 3600.0, "s")
+        for i, b in enumerate(self.box_m):
+            check_range(f"box_m[{i}]", b, 1e-4, 10.0, "m")
+        for i, b in enumerate(self.box_deg):
+            check_range(f"box_deg[{i}]", b, 1e-3, 45.0, "°")
+
+
+@dataclass(frozen=True, slots=True)
+class IrregularVehicle:
+    """World- and body-frame sines with explicit phases, plus an optional random walk."""
+
+    type: Literal["irregular"]
+    sines: tuple[MotionSine, ...] = ()
+    random_walk: RandomWalkSpec | None = None
+    origin_m: Triple = _ZERO3
+    origin_deg: Triple = _ZERO3
+
+    def check(self) -> None:
+        if not self.sines and self.random_walk is None:
+            raise Invalid("sines", self.sines, "at least one sine or a random_walk")
+
+
+VehicleSpec = SinusoidVehicle | Sinusoid6DofVehicle | DriftVehicle | IrregularVehicle
+_VEHICLE_TYPES: dict[
+    str, type[SinusoidVehicle | Sinusoid6DofVehicle | DriftVehicle | IrregularVehicle]
+] = {
     "sinusoid": SinusoidVehicle,
     "sinusoid6dof": Sinusoid6DofVehicle,
     "drift": DriftVehicle,
+    "irregular": IrregularVehicle,
 }
 
 
@@ -203,9 +286,13 @@ def _precheck_vehicle(data: object, source: str) -> None:
 
 def load_scenario(path: Path) -> Scenario:
     """Read and validate one scenario file (raises ConfigError naming file and key)."""
-    data = read_yaml(path)
-    _precheck_vehicle(data, str(path))
-    return load_dataclass(Scenario, data, str(path))
+    return scenario_from_dict(read_yaml(path), str(path))
+
+
+def scenario_from_dict(data: object, source: str) -> Scenario:
+    """Validate parsed scenario data exactly as a file is (``source`` names it in errors)."""
+    _precheck_vehicle(data, source)
+    return load_dataclass(Scenario, data, source)
 
 
 def list_scenarios(directory: Path) -> list[Path]:
@@ -214,9 +301,12 @@ def list_scenarios(directory: Path) -> list[Path]:
 
 
 def build_vehicle(s: Scenario, seed: int | None = None) -> VehicleMotion:
-    """The true vehicle motion of ``s`` (``seed`` defaults to ``s.seed``; only drift uses it)."""
+    """The true vehicle motion of ``s`` (``seed`` defaults to ``s.seed``; drift and
+    the random walk use it)."""
     v = s.vehicle
     origin = _origin(v.origin_m, v.origin_deg)
+    if isinstance(v, IrregularVehicle):
+        return _irregular(v, origin, s.duration_s, s.seed if seed is None else seed)
     if isinstance(v, SinusoidVehicle):
         return SinusoidMotion(v.radius_m, v.speed_mps, v.phase_rad, origin)
     if isinstance(v, Sinusoid6DofVehicle):
@@ -242,6 +332,32 @@ def build_vehicle(s: Scenario, seed: int | None = None) -> VehicleMotion:
         duration=s.duration_s + DRIFT_MARGIN_S,
         seed=s.seed if seed is None else seed,
     )
+
+
+def _irregular(
+    v: IrregularVehicle, origin: tuple[float, ...], duration_s: float, seed: int
+) -> IrregularMotion:
+    world: list[tuple[int, float, float, float]] = []
+    body: list[tuple[int, float, float, float]] = []
+    for sine in v.sines:
+        omega = 2.0 * math.pi / sine.period_s
+        if sine.axis in BODY_AXES:
+            body.append((BODY_AXES.index(sine.axis), sine.amplitude, omega, sine.phase_rad))
+            continue
+        axis = AXIS_NAMES.index(sine.axis)
+        amplitude = sine.amplitude if axis < 3 else math.radians(sine.amplitude)
+        world.append((axis, amplitude, omega, sine.phase_rad))
+    walk = None
+    if v.random_walk is not None:
+        w = v.random_walk
+        walk = RandomWalk(
+            sigma_rate=(*w.sigma_mps, *(math.radians(a) for a in w.sigma_dps)),
+            tau=w.tau_s,
+            box=(*w.box_m, *(math.radians(a) for a in w.box_deg)),
+            duration=duration_s + DRIFT_MARGIN_S,
+            seed=seed,
+        )
+    return IrregularMotion(SumOfSines(world, origin), SumOfSines(body) if body else None, walk)
 
 
 def build_nav(

@@ -176,6 +176,46 @@ class Sinusoid6Dof(SumOfSines):
         super().__init__(terms, origin)
 
 
+class _BoxedHermite:
+    """A process sampled on a grid (value ``x`` and derivative ``v`` per knot, 6 axes),
+    evaluated by cubic Hermite interpolation and passed through ``box·tanh(x / box)``.
+
+    Value and derivative are exact derivatives of each other everywhere; ``box = inf``
+    leaves an axis unbounded.
+    """
+
+    def __init__(self, x: Vec, v: Vec, h: float, box: Vec, what: str) -> None:
+        self._h = h
+        self._t_end = (len(x) - 1) * h
+        self._what = what
+        # Hermite segments as cubic polynomials in s ∈ [0, 1]: c0 + c1 s + c2 s² + c3 s³
+        p0, p1 = x[:-1], x[1:]
+        m0, m1 = v[:-1] * h, v[1:] * h
+        self._coef = np.stack(
+            [p0, m0, -3 * p0 - 2 * m0 + 3 * p1 - m1, 2 * p0 + m0 - 2 * p1 + m1], axis=1
+        )  # shape (segments, 4, 6)
+        # an unbounded axis gets a box so large that b·tanh(x/b) == x to rounding
+        self._box_safe = np.where(np.isfinite(box), box, 1e12)
+        self._cache_t = math.nan
+        self._cache: tuple[Vec, Vec] = (np.zeros(6), np.zeros(6))
+
+    def at(self, t: float) -> tuple[Vec, Vec]:
+        if t == self._cache_t:  # pose(t) and velocity(t) are usually asked together
+            return self._cache
+        if not 0.0 <= t <= self._t_end:
+            raise ValueError(f"t = {t} outside the generated {self._what} [0, {self._t_end}] s")
+        k = min(int(t / self._h), len(self._coef) - 1)
+        s = t / self._h - k
+        r = 1.0 / self._h
+        basis = np.array([[1.0, s, s * s, s * s * s], [0.0, r, 2.0 * s * r, 3.0 * s * s * r]])
+        x, dx = basis @ self._coef[k]
+        b = self._box_safe
+        th = np.tanh(x / b)
+        self._cache = (b * th, dx * (1.0 - th * th))
+        self._cache_t = t
+        return self._cache
+
+
 class StationKeepingDrift:
     """A vehicle holding station: sum of sines plus a seeded, bounded random drift.
 
@@ -220,7 +260,6 @@ class StationKeepingDrift:
         self.duration = float(duration)
         self._h = float(grid_dt)
         n = math.ceil(self.duration / self._h) + 2
-        self._t_end = (n - 1) * self._h
         rng = np.random.default_rng(np.random.SeedSequence(seed))
         w0 = 2.0 * math.pi / per
         zeta = self.DAMPING
@@ -239,32 +278,10 @@ class StationKeepingDrift:
                 xi = xi + vi * dt
             x[k] = xi
             v[k] = vi
-        # Hermite segments as cubic polynomials in s ∈ [0, 1]: c0 + c1 s + c2 s² + c3 s³
-        p0, p1 = x[:-1], x[1:]
-        m0, m1 = v[:-1] * self._h, v[1:] * self._h
-        self._coef = np.stack(
-            [p0, m0, -3 * p0 - 2 * m0 + 3 * p1 - m1, 2 * p0 + m0 - 2 * p1 + m1], axis=1
-        )  # shape (segments, 4, 6)
-        # an unbounded axis gets a box so large that b·tanh(x/b) == x to rounding
-        self._box_safe = np.where(np.isfinite(self._box), self._box, 1e12)
-        self._cache_t = math.nan
-        self._cache: tuple[Vec, Vec] = (np.zeros(6), np.zeros(6))
+        self._series = _BoxedHermite(x, v, self._h, self._box, "drift")
 
     def _random_part(self, t: float) -> tuple[Vec, Vec]:
-        if t == self._cache_t:  # pose(t) and velocity(t) are usually asked together
-            return self._cache
-        if not 0.0 <= t <= self._t_end:
-            raise ValueError(f"t = {t} outside the generated drift [0, {self._t_end}] s")
-        k = min(int(t / self._h), len(self._coef) - 1)
-        s = t / self._h - k
-        r = 1.0 / self._h
-        basis = np.array([[1.0, s, s * s, s * s * s], [0.0, r, 2.0 * s * r, 3.0 * s * s * r]])
-        x, dx = basis @ self._coef[k]
-        b = self._box_safe
-        th = np.tanh(x / b)
-        self._cache = (b * th, dx * (1.0 - th * th))
-        self._cache_t = t
-        return self._cache
+        return self._series.at(t)
 
     def pose(self, t: float) -> Vec:
         out: Vec = self._sines.pose(t) + self._random_part(t)[0]
@@ -273,3 +290,123 @@ class StationKeepingDrift:
     def velocity(self, t: float) -> Vec:
         out: Vec = self._sines.velocity(t) + self._random_part(t)[1]
         return out
+
+
+class RandomWalk:
+    """A seeded, smooth random walk (a wander with no home), bounded by a box.
+
+    Per axis the velocity is an Ornstein-Uhlenbeck process and the pose its
+    integral, so the pose wanders without a restoring force (its spread grows
+    like ``sigma_rate·sqrt(2·tau·t)`` for ``t ≫ tau``) but stays smooth, as for a
+    vehicle with inertia whose station keeping is loose::
+
+        dx = v dt,   dv = -v / tau dt + s dW,   s = sigma_rate · sqrt(2 / tau)
+
+    integrated on a fine grid, evaluated by cubic Hermite interpolation of
+    (x, v) and passed through ``box·tanh(x / box)``. It starts at zero with zero
+    velocity. Per-axis arrays (6 values): m/s and m for axes 0..2, rad/s and rad
+    for 3..5; ``sigma_rate = 0`` leaves an axis still.
+    """
+
+    def __init__(
+        self,
+        sigma_rate: Sequence[float],
+        tau: float,
+        box: Sequence[float],
+        duration: float,
+        seed: int,
+        grid_dt: float = 0.02,
+        substeps: int = 10,
+    ) -> None:
+        sig = _vec6(sigma_rate, "sigma_rate")
+        bx = _vec6(box, "box")
+        if np.any(sig < 0) or not tau > 0 or np.any(bx <= 0):
+            raise ValueError("sigma_rate must be ≥ 0, tau and box > 0")
+        if duration <= 0 or grid_dt <= 0 or substeps < 1:
+            raise ValueError("duration, grid_dt and substeps must be positive")
+        n = math.ceil(duration / grid_dt) + 2
+        rng = np.random.default_rng(np.random.SeedSequence(seed))
+        dt = grid_dt / substeps
+        noise = rng.standard_normal((n - 1, substeps, 6)) * (sig * math.sqrt(2.0 / tau * dt))
+        decay = 1.0 - dt / tau
+        x = np.zeros((n, 6))
+        v = np.zeros((n, 6))
+        xi = np.zeros(6)
+        vi = np.zeros(6)
+        for k in range(1, n):
+            for w in noise[k - 1]:  # semi-implicit Euler: stable for dt ≪ tau
+                vi = vi * decay + w
+                xi = xi + vi * dt
+            x[k] = xi
+            v[k] = vi
+        self._series = _BoxedHermite(x, v, grid_dt, bx, "random walk")
+
+    def pose(self, t: float) -> Vec:
+        return self._series.at(t)[0]
+
+    def velocity(self, t: float) -> Vec:
+        return self._series.at(t)[1]
+
+
+def _rpy_partials(roll: float, pitch: float, yaw: float) -> tuple[Vec, Vec, Vec]:
+    """∂R/∂roll, ∂R/∂pitch, ∂R/∂yaw of ``R = Rz(yaw)·Ry(pitch)·Rx(roll)``."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sr, -cr], [0.0, cr, -sr]])
+    dry = np.array([[-sp, 0.0, cp], [0.0, 0.0, 0.0], [-cp, 0.0, -sp]])
+    drz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
+    return rz @ ry @ drx, rz @ dry @ rx, drz @ ry @ rx
+
+
+class IrregularMotion:
+    """World-frame sines, an optional random walk and body-frame surge/sway/heave.
+
+    ``pose(t) = world(t) + walk(t)``, then the body-frame displacement
+    ``b(t)`` (sines on surge, sway, heave) is added through the vehicle's
+    attitude at ``t``: ``p += R(att) · b(t)``, as a vehicle that pitches while it
+    surges moves along its own nose. ``velocity`` is the exact derivative
+    (``Ṙ·b + R·ḃ`` for the body part).
+    """
+
+    def __init__(
+        self,
+        world: SumOfSines,
+        body: SumOfSines | None = None,
+        walk: RandomWalk | None = None,
+    ) -> None:
+        """``body``: a :class:`SumOfSines` on axes 0..2 read as surge, sway, heave."""
+        self._world = world
+        self._body = body
+        self._walk = walk
+
+    def _base(self, t: float) -> tuple[Vec, Vec]:
+        p = self._world.pose(t)
+        v = self._world.velocity(t)
+        if self._walk is not None:
+            p = p + self._walk.pose(t)
+            v = v + self._walk.velocity(t)
+        return p, v
+
+    def pose(self, t: float) -> Vec:
+        p, _ = self._base(t)
+        if self._body is not None:
+            b = self._body.pose(t)[:3]
+            p = p.copy()
+            p[:3] += rpy_matrix(float(p[3]), float(p[4]), float(p[5])) @ b
+        return p
+
+    def velocity(self, t: float) -> Vec:
+        p, v = self._base(t)
+        if self._body is not None:
+            b = self._body.pose(t)[:3]
+            bd = self._body.velocity(t)[:3]
+            roll, pitch, yaw = float(p[3]), float(p[4]), float(p[5])
+            d_roll, d_pitch, d_yaw = _rpy_partials(roll, pitch, yaw)
+            r_dot = d_roll * v[3] + d_pitch * v[4] + d_yaw * v[5]
+            v = v.copy()
+            v[:3] += r_dot @ b + rpy_matrix(roll, pitch, yaw) @ bd
+        return v
