@@ -18,7 +18,15 @@ module that touches python-can) and runs periodic tasks on an injected clock:
   0..360°);
 * **truth** (``log_rate_hz``, 100 Hz by default): the ground truth — true
   vehicle pose, true link angles, true tool pose in the world
-  (``worldMvehicle · vehicleMarm · fk(q_true)``) — into a :class:`SimLog`.
+  (``worldMvehicle · vehicleMarm · fk(q_true)``), the master's tool pose in
+  the vehicle (``vehicleMarm · fk(q_master)``, what the operator asks for) —
+  into a :class:`SimLog`, with every command as the arm received it.
+
+The simulator's configuration is the *truth* of the world it simulates: its
+``arm.mount`` is where the arm really sits on the vehicle. It may differ from
+the daemon's (a calibration error of the mount pose: the daemon then
+compensates with a wrong ``vehicleMarm``), as long as both agree on what is on
+the wire (:func:`check_same_wire`).
 
 Commands are received like a real arm controller would: the command frames'
 CRC and alive counter are checked (a :class:`~orion_daemon.codec.CounterCheck`
@@ -61,7 +69,7 @@ from orion_daemon.sim.master import MasterArm
 from orion_daemon.sim.navsensor import NavOutput, NavSensor
 from orion_daemon.sim.plant import ArmPlant, PlantParams
 from orion_daemon.sim.scenario import GroundTruth, Scenario, build_master, build_nav, build_vehicle
-from orion_daemon.sim.vehicle import VehicleMotion
+from orion_daemon.sim.vehicle import VehicleMotion, rpy_matrix
 from orion_daemon.timing import TaskTiming, run_periodic
 
 FloatArray = NDArray[np.float64]
@@ -143,10 +151,13 @@ _TRUTH = _cols(
         ("jaw", 1),
         ("tool_pos", 3),
         ("tool_rot", 9),
+        ("master_tool_pos", 3),
+        ("master_tool_rot", 9),
         ("cmd_mode", 1),
         ("holding", 1),
     ]
 )
+_CMD = _cols([("t", 1), ("q", 6)])
 _FIX = _cols([("t_measured", 1), ("t_sent", 1), ("position", 3), ("attitude", 3), ("outlier", 1)])
 _DVL = _cols([("t_measured", 1), ("t_sent", 1), ("velocity", 3)])
 
@@ -166,7 +177,12 @@ class SimLog:
     operator's master arm, ``jaw`` (N,), ``tool_pos`` (N, 3) and ``tool_rot``
     (N, 3, 3) the true tool pose in the world, ``cmd_mode`` (N,) the mode field of
     the last accepted command (-1: none yet), ``holding`` (N,) the plant's
-    watchdog hold.
+    watchdog hold, ``master_tool_pos`` (N, 3) and ``master_tool_rot`` (N, 3, 3)
+    the master's tool pose in the (true) vehicle frame.
+
+    Commands as received (C rows, one per accepted command half): ``cmd_t``
+    (C,) receive time, ``cmd_q`` (C, 6) the full joint command after applying
+    that half.
 
     Navigation as sent (M pose fixes, K DVL samples): ``fix_t_measured``,
     ``fix_t_sent`` (M,), ``fix_position`` (M, 3), ``fix_attitude`` (M, 3) wrapped
@@ -184,6 +200,8 @@ class SimLog:
     jaw: FloatArray
     tool_pos: FloatArray
     tool_rot: FloatArray
+    master_tool_pos: FloatArray
+    master_tool_rot: FloatArray
     cmd_mode: NDArray[np.int64]
     holding: NDArray[np.bool_]
     fix_t_measured: FloatArray
@@ -194,10 +212,17 @@ class SimLog:
     dvl_t_measured: FloatArray
     dvl_t_sent: FloatArray
     dvl_velocity: FloatArray
+    cmd_t: FloatArray
+    cmd_q: FloatArray
 
     @classmethod
     def from_tables(
-        cls, joint_names: tuple[str, ...], truth: FloatArray, fixes: FloatArray, dvl: FloatArray
+        cls,
+        joint_names: tuple[str, ...],
+        truth: FloatArray,
+        fixes: FloatArray,
+        dvl: FloatArray,
+        commands: FloatArray,
     ) -> SimLog:
         def col(table: FloatArray, cols: Mapping[str, slice], name: str) -> FloatArray:
             out: FloatArray = table[:, cols[name]]
@@ -214,6 +239,8 @@ class SimLog:
             jaw=col(truth, _TRUTH, "jaw"),
             tool_pos=col(truth, _TRUTH, "tool_pos"),
             tool_rot=col(truth, _TRUTH, "tool_rot").reshape(-1, 3, 3),
+            master_tool_pos=col(truth, _TRUTH, "master_tool_pos"),
+            master_tool_rot=col(truth, _TRUTH, "master_tool_rot").reshape(-1, 3, 3),
             cmd_mode=col(truth, _TRUTH, "cmd_mode").astype(np.int64),
             holding=col(truth, _TRUTH, "holding") > 0.5,
             fix_t_measured=col(fixes, _FIX, "t_measured"),
@@ -224,6 +251,8 @@ class SimLog:
             dvl_t_measured=col(dvl, _DVL, "t_measured"),
             dvl_t_sent=col(dvl, _DVL, "t_sent"),
             dvl_velocity=col(dvl, _DVL, "velocity"),
+            cmd_t=col(commands, _CMD, "t"),
+            cmd_q=col(commands, _CMD, "q"),
         )
 
     def arrays(self) -> dict[str, NDArray[Any]]:
@@ -277,6 +306,15 @@ class TipDeviation:
     the largest absolute value of ``d`` in cm; ``*_norm_cm`` the same for ``|d|``.
     This is the seed paper's "deviation": how far the tip wandered in the world
     while it was meant to stay put.
+
+    With a moving master the tool is *meant* to move: ``d`` is then measured
+    from where the operator puts it, ``p_tip(t) − W_ref·M(t)`` (``W_ref`` the
+    true vehicle pose at ``t_ref``, ``M(t)`` the master's tool pose in the
+    vehicle), less its value at ``t_ref``; for a still master this is the
+    displacement above. ``orient_*_deg``: the same for the tool's orientation,
+    the angle of ``R_err(t)·R_err(t_ref)ᵀ`` with ``R_err = R_tip·(W_ref·M)ᵀ``
+    (for a still master: the rotation away from the held orientation), RMS and
+    max in degrees.
     """
 
     t_from: float
@@ -286,6 +324,8 @@ class TipDeviation:
     max_cm: tuple[float, float, float]
     rms_norm_cm: float
     max_norm_cm: float
+    orient_rms_deg: float = math.nan
+    orient_max_deg: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -296,11 +336,41 @@ class TipDeviation:
             "max_cm": list(self.max_cm),
             "rms_norm_cm": self.rms_norm_cm,
             "max_norm_cm": self.max_norm_cm,
+            "orient_rms_deg": self.orient_rms_deg,
+            "orient_max_deg": self.orient_max_deg,
         }
 
 
 def _triple(a: FloatArray) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def rotation_angle_deg(R: FloatArray) -> FloatArray:
+    """The rotation angle of each matrix in ``R`` (..., 3, 3), degrees (robust near 0 and π)."""
+    # angle = atan2(|axis·sinθ|·2, trace − 1): well conditioned at both ends
+    w = np.stack(
+        (R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]),
+        axis=-1,
+    )
+    s = np.linalg.norm(w, axis=-1)
+    c = np.trace(R, axis1=-2, axis2=-1) - 1.0
+    out: FloatArray = np.degrees(np.arctan2(s, c))
+    return out
+
+
+def intended_tool(
+    vehicle_ref: FloatArray, master_pos: FloatArray, master_rot: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Where the operator puts the tool in the world: ``W_ref·M``.
+
+    Position (..., 3) and rotation (..., 3, 3), for the master's tool pose ``M``
+    in the vehicle and the vehicle pose ``vehicle_ref`` (6-vector).
+    """
+    v = np.asarray(vehicle_ref, dtype=np.float64)
+    Rw = rpy_matrix(float(v[3]), float(v[4]), float(v[5]))
+    pos: FloatArray = master_pos @ Rw.T + v[:3]
+    rot: FloatArray = np.einsum("ij,...jk->...ik", Rw, master_rot)
+    return pos, rot
 
 
 class DeviationTracker:
@@ -309,6 +379,10 @@ class DeviationTracker:
     def __init__(self, t_from: float) -> None:
         self.t_from = t_from
         self._ref: FloatArray | None = None
+        self._vehicle_ref: FloatArray | None = None
+        self._rot_ref: FloatArray | None = None
+        self._sum_sq_angle = 0.0
+        self._max_angle = 0.0
         self._n = 0
         self._t_last = t_from
         self._sum_sq = np.zeros(3)
@@ -316,12 +390,36 @@ class DeviationTracker:
         self._sum_sq_norm = 0.0
         self._max_norm = 0.0
 
-    def add(self, t: float, tip: FloatArray) -> None:
+    def add(
+        self,
+        t: float,
+        tip: FloatArray,
+        rot: FloatArray | None = None,
+        vehicle: FloatArray | None = None,
+        master_pos: FloatArray | None = None,
+        master_rot: FloatArray | None = None,
+    ) -> None:
+        """One sample: the tip (and, for orientation and a moving master, the tool's
+        rotation, the true vehicle pose and the master's tool pose in the vehicle)."""
         if t < self.t_from:
             return
+        err = np.asarray(tip, dtype=np.float64)
+        err_rot = None if rot is None else np.asarray(rot, dtype=np.float64)
+        if vehicle is not None and master_pos is not None and master_rot is not None:
+            if self._vehicle_ref is None:
+                self._vehicle_ref = np.array(vehicle, dtype=np.float64)
+            p_int, r_int = intended_tool(self._vehicle_ref, master_pos, master_rot)
+            err = err - p_int
+            if err_rot is not None:
+                err_rot = err_rot @ r_int.T
         if self._ref is None:
-            self._ref = np.array(tip, dtype=np.float64)
-        d = (np.asarray(tip, dtype=np.float64) - self._ref) * 100.0
+            self._ref = err.copy()
+            self._rot_ref = None if err_rot is None else err_rot.copy()
+        if err_rot is not None and self._rot_ref is not None:
+            angle = float(rotation_angle_deg(err_rot @ self._rot_ref.T))
+            self._sum_sq_angle += angle * angle
+            self._max_angle = max(self._max_angle, angle)
+        d = (err - self._ref) * 100.0
         self._n += 1
         self._t_last = t
         self._sum_sq += d * d
@@ -346,6 +444,22 @@ class DeviationTracker:
             max_cm=_triple(self._max),
             rms_norm_cm=math.sqrt(self._sum_sq_norm / self._n),
             max_norm_cm=self._max_norm,
+            orient_rms_deg=(
+                math.sqrt(self._sum_sq_angle / self._n) if self._rot_ref is not None else math.nan
+            ),
+            orient_max_deg=self._max_angle if self._rot_ref is not None else math.nan,
+        )
+
+
+def check_same_wire(daemon_cfg: Config, sim_cfg: Config) -> None:
+    """Raise :class:`ConfigError` unless the simulator's and the daemon's configurations
+    describe the same buses, frames and joints (the world may differ: the mount pose)."""
+    if daemon_cfg.can != sim_cfg.can:
+        raise ConfigError("simulator and daemon configs differ in can: (buses, frames, periods)")
+    if daemon_cfg.arm.joint_names != sim_cfg.arm.joint_names:
+        raise ConfigError(
+            f"simulator joints {list(sim_cfg.arm.joint_names)} differ from the daemon's "
+            f"{list(daemon_cfg.arm.joint_names)}"
         )
 
 
@@ -381,9 +495,10 @@ class _Shutdown(Exception):
 class CanSimulator:
     """Master arm, arm and navigation on CAN; see the module docstring.
 
-    ``buses`` replaces ``cfg.can.buses`` (e.g. virtual channels, or real ones
-    remapped); ``seed`` defaults to the scenario's. ``plant_params`` must name
-    the configured joints in order.
+    ``cfg`` is the simulated world's configuration (its mount pose is the true
+    one; the daemon's may differ). ``buses`` replaces ``cfg.can.buses`` (e.g.
+    virtual channels, or real ones remapped); ``seed`` defaults to the
+    scenario's. ``plant_params`` must name the configured joints in order.
     """
 
     def __init__(
@@ -470,6 +585,9 @@ class CanSimulator:
         self._truth_rows = _Rows(_width(_TRUTH))
         self._fix_rows = _Rows(_width(_FIX), 256)
         self._dvl_rows = _Rows(_width(_DVL), 256)
+        self._cmd_rows = _Rows(_width(_CMD), 4096)
+        self._master_key: bytes | None = None
+        self._master_tool: tuple[FloatArray, FloatArray] = (np.zeros(3), np.eye(3))
         self.t_engage = engage_time(self.master, math.inf)
         self.deviation = DeviationTracker(self.t_engage if self.t_engage is not None else 0.0)
 
@@ -505,6 +623,7 @@ class CanSimulator:
             if isinstance(rec, CommandHalf):
                 self._cmd_q[rec.first_joint : rec.first_joint + 3] = rec.q
                 self.counters.command_halves_applied += 1
+                self._cmd_rows.append((self.scenario_time(rec.t), *self._cmd_q))
             else:
                 self._cmd_jaw = rec.jaw
                 self.counters.command_aux_applied += 1
@@ -587,22 +706,41 @@ class CanSimulator:
         q_true = self.plant.true_q()
         tool = self.truth.tool_pose(ts, q_true)
         tip = np.asarray(tool.translation, dtype=np.float64)
-        self.deviation.add(ts, tip)
+        rot = np.asarray(tool.rotation, dtype=np.float64)
+        vehicle = self.motion.pose(ts)
+        q_master = self.master.q(ts)
+        m_pos, m_rot = self._master_tool_pose(q_master)
+        self.deviation.add(ts, tip, rot, vehicle, m_pos, m_rot)
         self._truth_rows.append(
             (
                 ts,
-                *self.motion.pose(ts),
+                *vehicle,
                 *q_true,
                 *self.plant.measured()[0],
                 *self.plant.setpoint(),
-                *self.master.q(ts),
+                *q_master,
                 self.plant.jaw(),
                 *tip,
-                *np.asarray(tool.rotation, dtype=np.float64).ravel(),
+                *rot.ravel(),
+                *m_pos,
+                *m_rot.ravel(),
                 float(self._cmd_mode),
                 1.0 if self.plant.timed_out else 0.0,
             )
         )
+
+    def _master_tool_pose(self, q_master: Sequence[float]) -> tuple[FloatArray, FloatArray]:
+        """``vehicleMarm · fk(q_master)``, recomputed only when the master moved."""
+        q = np.asarray(q_master, dtype=np.float64)
+        key = q.tobytes()
+        if key != self._master_key:
+            m = self.vehicleMarm * self.kinematics.fk(q)
+            self._master_tool = (
+                np.asarray(m.translation, dtype=np.float64).copy(),
+                np.asarray(m.rotation, dtype=np.float64).copy(),
+            )
+            self._master_key = key
+        return self._master_tool
 
     def progress_tick(self, now: float) -> None:
         """A periodic log line: the true tip deviation so far and the traffic."""
@@ -628,6 +766,7 @@ class CanSimulator:
             self._truth_rows.array(),
             self._fix_rows.array(),
             self._dvl_rows.array(),
+            self._cmd_rows.array(),
         )
 
     def stats(self) -> dict[str, Any]:

@@ -9,6 +9,14 @@ both under one asyncio loop for the scenario's duration. Everything is
 deterministic for a seed: nothing depends on the machine's speed, so two runs
 give identical logs.
 
+The simulator may run a different configuration from the daemon's
+(``sim_cfg``: the true world, e.g. the arm's real mount pose against the
+daemon's calibrated one); both must agree on the wire.
+
+The ``oracle`` controller is ``ours`` fed the true future vehicle pose
+(:class:`~orion_daemon.sim.oracle.TruthPredictor`, wired to the simulator's
+vehicle motion): the arm's own limit on that motion.
+
 Compensation is engaged by calling ``daemon.request_mode(Mode.COMPENSATED)``
 at the time the scenario's operator flips the "compensate" switch (or at
 ``engage_at_s``), for every controller but ``"uncompensated"``. The daemon may
@@ -39,14 +47,23 @@ from orion_daemon.clock import Clock, VirtualClock
 from orion_daemon.config import BusConfig, Config
 from orion_daemon.daemon import Daemon
 from orion_daemon.modes import Mode
-from orion_daemon.sim.can_sim import CanSimulator, SimLog, TipDeviation, engage_time
+from orion_daemon.sim.can_sim import (
+    CanSimulator,
+    SimLog,
+    TipDeviation,
+    check_same_wire,
+    engage_time,
+    intended_tool,
+    rotation_angle_deg,
+)
+from orion_daemon.sim.oracle import TruthPredictor
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_PLANT = REPO / "hwconfig" / "sim_plant.yaml"
 
-ControllerName = Literal["uncompensated", "paper", "ours"]
+ControllerName = Literal["uncompensated", "paper", "ours", "oracle"]
 #: Turns the hardware configuration into the one a controller variant runs with.
 ConfigOverride = Callable[[Config], Config]
 Controller = ControllerName | ConfigOverride
@@ -107,12 +124,17 @@ def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
 
 
 #: Config override per named controller; ``None``: the run never engages compensation.
-#: ``"ours"`` is the hardware configuration as shipped (hwconfig/orion7p.yaml).
+#: ``"ours"`` is the hardware configuration as shipped (hwconfig/orion7p.yaml);
+#: ``"oracle"`` is the same configuration, its predictor replaced by the truth
+#: (:data:`TRUTH_FED`).
 CONTROLLERS: dict[str, ConfigOverride | None] = {
     "uncompensated": None,
     "paper": paper_controller(),
     "ours": _unchanged,
+    "oracle": _unchanged,
 }
+#: Controllers whose daemon gets the simulator's true vehicle motion as its predictor.
+TRUTH_FED = frozenset({"oracle"})
 
 
 def default_daemon(cfg: Config, clock: Clock, buses: Mapping[str, BusConfig]) -> Daemon:
@@ -186,7 +208,9 @@ def tip_deviation(log: SimLog, t_from: float, t_to: float | None = None) -> TipD
     """The tip's world displacement from its position at ``t_from``; RMS and max per axis, cm.
 
     The reference is the first logged sample at or after ``t_from``; every sample
-    in ``[t_from, t_to]`` counts. See :class:`~orion_daemon.sim.can_sim.TipDeviation`.
+    in ``[t_from, t_to]`` counts. A moving master's intended motion is not a
+    deviation, and the orientation is scored too: see
+    :class:`~orion_daemon.sim.can_sim.TipDeviation`.
     """
     t_end = math.inf if t_to is None else t_to
     sel = (log.t >= t_from) & (log.t <= t_end)
@@ -195,11 +219,16 @@ def tip_deviation(log: SimLog, t_from: float, t_to: float | None = None) -> TipD
             f"no logged sample in [{t_from}, {t_end}] s (log ends at "
             f"{log.t[-1] if len(log.t) else 'no samples'})"
         )
-    tips = log.tool_pos[sel]
-    d = (tips - tips[0]) * 100.0
+    p_int, r_int = intended_tool(
+        log.vehicle_pose[sel][0], log.master_tool_pos[sel], log.master_tool_rot[sel]
+    )
+    err = log.tool_pos[sel] - p_int
+    d = (err - err[0]) * 100.0
     norm = np.linalg.norm(d, axis=1)
     rms = np.sqrt(np.mean(d * d, axis=0))
     mx = np.max(np.abs(d), axis=0)
+    err_rot = log.tool_rot[sel] @ np.swapaxes(r_int, 1, 2)
+    angle = rotation_angle_deg(err_rot @ err_rot[0].T)
     return TipDeviation(
         t_from=t_from,
         t_to=float(log.t[sel][-1]),
@@ -208,6 +237,8 @@ def tip_deviation(log: SimLog, t_from: float, t_to: float | None = None) -> TipD
         max_cm=(float(mx[0]), float(mx[1]), float(mx[2])),
         rms_norm_cm=float(np.sqrt(np.mean(norm * norm))),
         max_norm_cm=float(np.max(norm)),
+        orient_rms_deg=float(np.sqrt(np.mean(angle * angle))),
+        orient_max_deg=float(np.max(angle)),
     )
 
 
@@ -233,6 +264,7 @@ async def run_cosim_async(
     plant_params: PlantParams | None = None,
     daemon_factory: DaemonFactory = default_daemon,
     channel_prefix: str | None = None,
+    sim_cfg: Config | None = None,
 ) -> CosimResult:
     """:func:`run_cosim` on the running event loop."""
     wall0 = time.perf_counter()
@@ -244,8 +276,10 @@ async def run_cosim_async(
         # the drift vehicle is generated for the scenario's duration: make it long enough
         scenario = dataclasses.replace(scenario, duration_s=duration)
     run_seed = scenario.seed if seed is None else seed
+    world_cfg = cfg if sim_cfg is None else sim_cfg
     if override is not None:
         cfg = override(cfg)
+    check_same_wire(cfg, world_cfg)
     t_engage = (
         engage_at_s if engage_at_s is not None else engage_time(build_master(scenario), duration)
     )
@@ -256,7 +290,10 @@ async def run_cosim_async(
     clock = VirtualClock()
     buses = unique_virtual_buses(cfg, channel_prefix)
     daemon = daemon_factory(cfg, clock, buses)
-    sim = CanSimulator(cfg, scenario, plant, clock, buses, run_seed)
+    sim = CanSimulator(world_cfg, scenario, plant, clock, buses, run_seed)
+    if name in TRUTH_FED:
+        ctl = daemon.controller
+        ctl.predictor = TruthPredictor(sim.motion, ctl.predictor.lookahead_s, sim.scenario_time)
     engage: list[EngageOutcome] = []
     stop = asyncio.Event()
     daemon.open()
@@ -317,11 +354,15 @@ def run_cosim(
     plant_params: PlantParams | None = None,
     daemon_factory: DaemonFactory = default_daemon,
     channel_prefix: str | None = None,
+    sim_cfg: Config | None = None,
 ) -> CosimResult:
     """Run the daemon against the simulator for ``duration_s`` of virtual time.
 
-    ``controller``: ``"uncompensated"`` (never engages), ``"paper"``, ``"ours"``
-    (see :data:`CONTROLLERS`) or a config override, which engages.
+    ``controller``: ``"uncompensated"`` (never engages), ``"paper"``, ``"ours"``,
+    ``"oracle"`` (see :data:`CONTROLLERS`) or a config override, which engages.
+    ``sim_cfg``: the simulated world's configuration (default ``cfg``), e.g.
+    with the arm's true mount pose where ``cfg`` has a calibration error; it
+    must agree with ``cfg`` on buses, frames and joints.
     ``duration_s`` defaults to the scenario's, ``seed`` to the scenario's seed,
     ``engage_at_s`` to the scenario operator's first "compensate" switch,
     ``plant_params`` to ``hwconfig/sim_plant.yaml``.
@@ -337,5 +378,6 @@ def run_cosim(
             plant_params=plant_params,
             daemon_factory=daemon_factory,
             channel_prefix=channel_prefix,
+            sim_cfg=sim_cfg,
         )
     )
