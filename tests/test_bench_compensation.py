@@ -112,6 +112,9 @@ def test_controllers_select_their_variants(cfg: Config) -> None:
     assert comp.proportional_gain == 3.0
     assert not comp.feedforward
     assert comp.prediction_smoothing_s == 0.0
+    # everything ours adds on top of the paper's method is off
+    assert cfg.compensation.ik_rate_bound > 0.0
+    assert comp.ik_rate_bound == 0.0
     assert paper.arm == cfg.arm
     assert paper.can == cfg.can
 

@@ -100,9 +100,10 @@ PAPER_TUNED = PaperTuning(mu=0.1, lam=0.0, gain=3.0)
 def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
     """The seed paper's method on our plant: eq. 1 predictor, eq. 2 target, PD speed output.
 
-    No feed-forward and no prediction smoothing (the paper had neither); the
-    output is the paper's speed controller (joint speed proportional to the
-    angle delta), run through the limit-keeping velocity stage.
+    No feed-forward, no prediction smoothing and no rate-bounded IK (the
+    paper had none of them: everything ``ours`` adds is reset); the output is
+    the paper's speed controller (joint speed proportional to the angle
+    delta), run through the limit-keeping velocity stage.
     """
 
     def paper(cfg: Config) -> Config:
@@ -114,6 +115,7 @@ def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
             cfg.compensation,
             feedforward=False,
             prediction_smoothing_s=0.0,
+            ik_rate_bound=0.0,
             output="proportional",
             proportional_gain=tuning.gain,
             proportional_kd=tuning.kd,
