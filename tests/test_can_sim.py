@@ -311,6 +311,8 @@ async def test_keeps_the_daemon_heartbeat_and_scores_the_tip_online(channel_pref
         assert online.samples == offline.samples
         assert online.rms_cm == pytest.approx(offline.rms_cm, rel=1e-9)
         assert online.max_cm == pytest.approx(offline.max_cm, rel=1e-9)
+        assert online.orient_rms_deg == pytest.approx(offline.orient_rms_deg, rel=1e-9)
+        assert online.orient_max_deg == pytest.approx(offline.orient_max_deg, rel=1e-9)
         assert online.max_norm_cm > 0.5  # an uncommanded arm rides along with the vehicle
 
 

@@ -16,10 +16,13 @@ import structlog
 from orion_daemon.clock import Clock
 from orion_daemon.config import BusConfig, Config, TaskRates
 from orion_daemon.daemon import Daemon
+from orion_daemon.errors import ConfigError
 from orion_daemon.modes import Mode
-from orion_daemon.sim.cosim import CosimResult, run_cosim, tip_deviation
+from orion_daemon.sim.can_sim import rotation_angle_deg
+from orion_daemon.sim.cosim import CosimResult, default_daemon, run_cosim, tip_deviation
 from orion_daemon.sim.main import main
-from orion_daemon.sim.master import Waypoint
+from orion_daemon.sim.master import JointSine, Waypoint
+from orion_daemon.sim.oracle import TruthPredictor
 from orion_daemon.sim.scenario import Scenario, SinusoidVehicle, build_vehicle, load_scenario
 from tests.harness import load_test_config
 
@@ -247,3 +250,98 @@ def test_a_60_s_scenario_in_virtual_time(cfg: Config) -> None:
     # 5 Hz fixes measured at k/5 s and delivered 50 ms later, all within the minute
     assert len(log.fix_t_measured) == 300
     assert np.allclose(log.fix_t_sent - log.fix_t_measured, s.nav.latency_s)
+
+
+# --- the world's own config, orientation, a moving master, the oracle -----------------------
+
+
+def test_the_world_can_run_another_mount_than_the_daemon(cfg: Config) -> None:
+    """A mount calibration error: the simulated arm sits where the daemon does not think."""
+    s = scenario("paper_r20_20_00_s20")
+    error = (0.02, -0.01, 0.015)
+    mount = cfg.arm.mount
+    x, y, z = mount.xyz
+    shifted = dataclasses.replace(mount, xyz=(x + error[0], y + error[1], z + error[2]))
+    world = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, mount=shifted))
+    same = run_cosim(cfg, s, duration_s=0.5)
+    moved = run_cosim(cfg, s, duration_s=0.5, sim_cfg=world)
+    # the vehicle has no attitude: the whole tool moves by the mount error, nothing else
+    np.testing.assert_allclose(moved.log.tool_pos - same.log.tool_pos, [error] * len(same.log.t))
+    np.testing.assert_array_equal(moved.log.q_true, same.log.q_true)
+    rewired = dataclasses.replace(
+        world, can=dataclasses.replace(world.can, reject_log_interval_s=1.0)
+    )
+    with pytest.raises(ConfigError, match="differ in can"):
+        run_cosim(cfg, s, duration_s=0.5, sim_cfg=rewired)
+
+
+def test_orientation_error_follows_the_vehicle_attitude_uncompensated(cfg: Config) -> None:
+    still = run_cosim(cfg, scenario("paper_r20_20_00_s20"), duration_s=6.0).deviation()
+    assert still.orient_rms_deg < 0.01  # a translating vehicle does not turn the tool
+    res = run_cosim(cfg, scenario("sixdof_r10_10_05_s05_rpy"), duration_s=12.0)
+    dev = res.deviation()
+    log = res.log
+    sel = log.t >= 2.0
+    # the held arm turns with the vehicle: the tool's rotation is the vehicle's
+    R = np.array([pin.rpy.rpyToMatrix(*p[3:]) for p in log.vehicle_pose[sel]])
+    angle = rotation_angle_deg(R @ R[0].T)
+    assert dev.orient_rms_deg == pytest.approx(float(np.sqrt(np.mean(angle**2))), abs=0.05)
+    assert dev.orient_max_deg == pytest.approx(float(angle.max()), abs=0.05)
+    assert dev.orient_rms_deg > 0.5
+
+
+def test_a_moving_master_is_not_a_deviation(cfg: Config) -> None:
+    """Still vehicle, operator moving the arm: only the arm's lag behind the master counts."""
+    s = scenario("paper_r20_20_00_s20")
+    master = dataclasses.replace(
+        s.master,
+        sines=(JointSine(0, 0.08, 20.0), JointSine(1, 0.05, 25.0, 1.0), JointSine(4, 0.06, 15.0)),
+    )
+    still = SinusoidVehicle(type="sinusoid", radius_m=(0.0, 0.0, 0.0), speed_mps=0.0)
+    s = dataclasses.replace(s, vehicle=still, master=master)
+    res = run_cosim(cfg, s, duration_s=12.0)
+    log = res.log
+    sel = log.t >= 2.0
+    raw = np.linalg.norm(log.tool_pos[sel] - log.tool_pos[sel][0], axis=1) * 100.0
+    dev = res.deviation()
+    assert float(np.sqrt(np.mean(raw**2))) > 3.0  # the tool really moved
+    assert dev.rms_norm_cm < 0.25 * float(np.sqrt(np.mean(raw**2)))
+    # what is left is the arm's lag behind the master (plant deadband and backlash):
+    # no more than the joint errors swing, through a lever of at most 1.5 m
+    lag = np.abs(log.q_true[sel] - log.q_master[sel]).sum(axis=1)
+    assert dev.max_norm_cm <= 100.0 * 1.5 * 2.0 * float(lag.max())
+
+
+def test_truth_predictor_is_the_vehicle_motion() -> None:
+    s = scenario("sixdof_r10_10_05_s05_rpy")
+    motion = build_vehicle(s)
+    oracle = TruthPredictor(motion, 0.15, lambda t: t - 1.0)
+    assert oracle.ready
+    assert oracle.lookahead_s == 0.15
+    p = oracle.predict(5.0)
+    np.testing.assert_allclose(p.pose, motion.pose(4.0), atol=1e-12)
+    np.testing.assert_allclose(p.velocity, motion.velocity(4.0), atol=1e-12)
+    h = 1e-4
+    acc = (motion.velocity(4.0 + h) - motion.velocity(4.0 - h)) / (2 * h)
+    np.testing.assert_allclose(p.accel, acc, atol=1e-6)
+
+
+def test_oracle_is_ours_fed_the_truth(cfg: Config) -> None:
+    s = scenario("sixdof_r10_10_05_s05_rpy")
+    seen: list[Daemon] = []
+
+    def factory(c: Config, clock: Clock, buses: Mapping[str, BusConfig]) -> Daemon:
+        seen.append(default_daemon(c, clock, buses))
+        return seen[-1]
+
+    unc = run_cosim(cfg, s, duration_s=14.0).deviation()
+    res = run_cosim(cfg, s, controller="oracle", duration_s=14.0, daemon_factory=factory)
+    assert res.engage is not None
+    assert res.engage.ok
+    ctl = seen[0].controller
+    assert isinstance(ctl.predictor, TruthPredictor)
+    assert ctl.params == cfg.compensation  # the shipped compensation, unchanged
+    assert ctl.predictor.lookahead_s == cfg.predictor.lookahead_s
+    dev = res.deviation()
+    assert dev.rms_norm_cm < 0.3 * unc.rms_norm_cm
+    assert dev.orient_rms_deg < 0.5 * unc.orient_rms_deg

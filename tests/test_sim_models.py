@@ -34,6 +34,8 @@ from orion_daemon.sim.scenario import (
     tool_world_pose,
 )
 from orion_daemon.sim.vehicle import (
+    IrregularMotion,
+    RandomWalk,
     Sinusoid6Dof,
     SinusoidMotion,
     StationKeepingDrift,
@@ -234,7 +236,37 @@ def drift(seed: int) -> StationKeepingDrift:
     )
 
 
+def walk(seed: int) -> RandomWalk:
+    return RandomWalk(
+        sigma_rate=(0.01, 0.01, 0.005, 0.003, 0.003, 0.003),
+        tau=8.0,
+        box=(0.06, 0.06, 0.03, 0.02, 0.02, math.inf),
+        duration=60.0,
+        seed=seed,
+    )
+
+
+def irregular(seed: int) -> IrregularMotion:
+    """World sines on every axis, body-frame surge/sway/heave and a random walk."""
+    world = SumOfSines(
+        [
+            (0, 0.05, 2 * math.pi / 11.0, 0.3),
+            (1, 0.04, 2 * math.pi / 7.0, 1.1),
+            (2, 0.03, 2 * math.pi / 9.0, 2.0),
+            (3, 0.04, 2 * math.pi / 6.0, 0.5),
+            (4, 0.03, 2 * math.pi / 13.0, 1.5),
+            (5, 0.06, 2 * math.pi / 23.0, 2.5),
+        ]
+    )
+    body = SumOfSines(
+        [(0, 0.04, 2 * math.pi / 5.0, 0.1), (1, 0.03, 2 * math.pi / 17.0, 0.2), (2, 0.02, 1.0, 0)]
+    )
+    return IrregularMotion(world, body, walk(seed))
+
+
 MOTIONS: dict[str, VehicleMotion] = {
+    "irregular": irregular(3),
+    "walk": walk(5),
     "sinusoid": SinusoidMotion((0.2, 0.2, 0.1), 0.1),
     "sixdof": Sinusoid6Dof(
         (0.1, 0.1, 0.05), 0.05, (0.035, 0.026, 0.017), (8.0, 11.0, 17.0), (0.0, 0.7, 1.9)
@@ -276,6 +308,35 @@ def test_drift_is_seeded_and_stays_in_its_box() -> None:
     assert np.all(np.std(pa, axis=0) > 0.005)  # every axis actually drifts
     with pytest.raises(ValueError, match="outside"):
         a.pose(100.0)
+
+
+def test_random_walk_is_seeded_wanders_and_stays_in_its_box() -> None:
+    a, b, c = walk(7), walk(7), walk(8)
+    ts = np.linspace(0.0, 60.0, 601)
+    pa = np.array([a.pose(t) for t in ts])
+    np.testing.assert_array_equal(pa, np.array([b.pose(t) for t in ts]))
+    assert not np.allclose(pa, np.array([c.pose(t) for t in ts]))
+    np.testing.assert_array_equal(pa[0], np.zeros(6))  # a walk starts where it is
+    assert np.all(np.abs(pa[:, :5]) <= np.array([0.06, 0.06, 0.03, 0.02, 0.02]))
+    assert np.all(np.ptp(pa, axis=0) > 0.003)  # every axis actually wanders
+    with pytest.raises(ValueError, match="outside the generated random walk"):
+        a.pose(100.0)
+
+
+def test_body_frame_surge_moves_along_the_vehicle_heading() -> None:
+    heading = math.radians(90.0)
+    world = SumOfSines([], origin=(1.0, 2.0, 3.0, 0.0, 0.0, heading))
+    surge = SumOfSines([(0, 0.1, 2 * math.pi / 8.0, 0.0)])  # surge only
+    motion = IrregularMotion(world, surge)
+    p = motion.pose(2.0)  # a quarter period: surge = +0.1 m along the nose
+    np.testing.assert_allclose(p[:3], (1.0, 2.1, 3.0), atol=1e-12)  # the nose points at +y
+    np.testing.assert_allclose(p[3:], (0.0, 0.0, heading), atol=1e-12)
+    # heave along the vehicle's own z: rolled 90° it points along world -y
+    rolled = IrregularMotion(
+        SumOfSines([], origin=(0.0, 0.0, 0.0, math.pi / 2, 0.0, 0.0)),
+        SumOfSines([(2, 0.1, 2 * math.pi / 8.0, 0.0)]),
+    )
+    np.testing.assert_allclose(rolled.pose(2.0)[:3], (0.0, -0.1, 0.0), atol=1e-12)
 
 
 def test_body_velocity_rotates_into_the_vehicle_frame() -> None:
@@ -364,6 +425,46 @@ def test_nav_noise_dropouts_outages_and_outliers() -> None:
     assert np.all(err[~flagged] < 0.1)
     assert np.std(pos[~flagged], axis=0) == pytest.approx([0.01] * 3, rel=0.1)
     assert np.std(att, axis=0) == pytest.approx([0.002] * 3, rel=0.1)
+
+
+def test_outlier_sizes_spread_over_their_range_and_leave_other_fixes_unchanged() -> None:
+    motion = SinusoidMotion((0.0, 0.0, 0.0), 0.0)
+    base = NavSensorParams(
+        rate_hz=100.0,
+        sigma_position_m=0.002,
+        outlier_probability=0.1,
+        outlier_position_m=0.2,
+        quantum_position_m=0.0,
+    )
+    ranged = dataclasses.replace(base, outlier_position_max_m=3.0)
+    fixed = NavSensor(motion, base, seed=4).due(60.0)
+    spread = NavSensor(motion, ranged, seed=4).due(60.0)
+    assert [o.outlier for o in fixed] == [o.outlier for o in spread]
+    sizes = []
+    for a, b in zip(fixed, spread, strict=True):
+        if a.outlier:
+            sizes.append(float(np.linalg.norm(np.array(b.position))))
+        else:  # the noise stream is the same: only outlier sizes draw from the new one
+            assert a.position == b.position
+    sizes_a = np.array(sizes)
+    assert len(sizes_a) > 400
+    assert sizes_a.min() >= 0.2 - 0.01
+    assert sizes_a.max() <= 3.0 + 0.01
+    # log-uniform: as many between 0.2 and 0.775 m as between 0.775 and 3 m (geometric mean)
+    below = np.count_nonzero(sizes_a < math.sqrt(0.2 * 3.0))
+    assert 0.4 < below / len(sizes_a) < 0.6
+
+
+def test_dvl_bias_is_a_constant_vehicle_frame_offset() -> None:
+    motion = Sinusoid6Dof((0.2, 0.2, 0.1), 0.1, (0.0, 0.0, 0.5), (1.0, 1.0, 13.0))
+    bias = (0.01, -0.005, 0.002)
+    params = NavSensorParams(
+        dvl=DvlParams(rate_hz=8.0, sigma_mps=0.0, quantum_mps=0.0, bias_mps=bias)
+    )
+    outs = [o for o in NavSensor(motion, params, seed=0).due(10.0) if o.velocity is not None]
+    for o in outs:
+        true = body_linear_velocity(motion.pose(o.t_measured), motion.velocity(o.t_measured))
+        np.testing.assert_allclose(np.array(o.velocity) - true, bias, atol=1e-12)
 
 
 def test_dvl_reports_vehicle_frame_velocity() -> None:
@@ -466,6 +567,21 @@ master:
         ("seed: 1", "seed: one", r"seed: got 'one', expected an integer"),
         ("master:", "nav: {rate_hz: 0}\nmaster:", r"nav\.rate_hz: got 0\.0"),
         ("master:", "colour: red\nmaster:", r"colour: got 'red', expected no such key"),
+        (
+            "master:",
+            "nav: {outlier_position_m: 0.5, outlier_position_max_m: 0.2}\nmaster:",
+            r"nav\.outlier_position_max_m: got 0\.2, expected a value in \[0\.5, 1000",
+        ),
+        (
+            "master:",
+            "nav: {outlier_position_m: 0.0, outlier_position_max_m: 2.0}\nmaster:",
+            r"nav\.outlier_position_m: got 0\.0, expected a size > 0 m",
+        ),
+        (
+            "master:",
+            "nav: {dvl: {bias_mps: [0.0, 2.0, 0.0]}}\nmaster:",
+            r"nav\.dvl\.bias_mps\[1\]: got 2\.0",
+        ),
     ],
 )
 def test_bad_scenario_file_names_file_and_key(
@@ -476,6 +592,87 @@ def test_bad_scenario_file_names_file_and_key(
     path = write(tmp_path, "bad.yaml", GOOD.replace(old, new))
     with pytest.raises(ConfigError, match=r"bad\.yaml: " + pattern):
         load_scenario(path)
+
+
+IRREGULAR = """\
+name: t
+duration_s: 10.0
+seed: 1
+vehicle:
+  type: irregular
+  sines:
+    - {axis: x, amplitude: 0.05, period_s: 11.0, phase_rad: 0.3}
+    - {axis: yaw, amplitude: 2.0, period_s: 23.0, phase_rad: 1.0}
+    - {axis: surge, amplitude: 0.03, period_s: 5.0, phase_rad: 0.0}
+  random_walk:
+    sigma_mps: [0.005, 0.005, 0.002]
+    sigma_dps: [0.1, 0.1, 0.1]
+    tau_s: 10.0
+    box_m: [0.06, 0.06, 0.03]
+    box_deg: [1.0, 1.0, 1.0]
+nav:
+  outlier_probability: 0.02
+  outlier_position_m: 0.2
+  outlier_position_max_m: 3.0
+  dvl: {bias_mps: [0.01, 0.0, -0.01]}
+master:
+  q0: [0.0, 0.5, -0.7, 0.0, 0.7, 0.0]
+"""
+
+
+def test_irregular_scenario_loads_and_builds_its_motion(tmp_path: Path) -> None:
+    s = load_scenario(write(tmp_path, "irregular.yaml", IRREGULAR))
+    motion = build_vehicle(s)
+    assert isinstance(motion, IrregularMotion)
+    t = 2.75
+    pose = motion.pose(t)
+    walk_part = pose - build_vehicle(s, seed=1).pose(t)
+    np.testing.assert_array_equal(walk_part, np.zeros(6))  # seeded: the same walk
+    assert not np.allclose(pose, build_vehicle(s, seed=2).pose(t))  # another seed, another walk
+    yaw = math.radians(2.0) * math.sin(2 * math.pi * t / 23.0 + 1.0)
+    assert abs(pose[5] - yaw) <= math.radians(1.0)  # the yaw sine in degrees, plus a 1° walk
+    assert s.nav.outlier_position_max_m == 3.0
+    assert s.nav.dvl is not None
+    assert s.nav.dvl.bias_mps == (0.01, 0.0, -0.01)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "pattern"),
+    [
+        (
+            "{axis: x, amplitude: 0.05, period_s: 11.0, phase_rad: 0.3}",
+            "{axis: x, amplitude: 0.05, period_s: 11.0}",
+            r"vehicle\.sines\[0\]\.phase_rad: .*missing",
+        ),
+        ("axis: surge", "axis: forward", r"vehicle\.sines\[2\]\.axis: got 'forward'"),
+        ("amplitude: 2.0", "amplitude: 50.0", r"vehicle\.sines\[1\]\.amplitude: got 50\.0"),
+        ("amplitude: 0.03", "amplitude: 6.0", r"vehicle\.sines\[2\]\.amplitude: got 6\.0"),
+        ("period_s: 5.0", "period_s: 0.1", r"vehicle\.sines\[2\]\.period_s: got 0\.1"),
+        ("tau_s: 10.0", "tau_s: 0.0", r"vehicle\.random_walk\.tau_s: got 0\.0"),
+        ("tau_s: 10.0", "tau: 10.0", r"vehicle\.random_walk\.tau: got 10\.0, expected no such"),
+        (
+            "box_m: [0.06, 0.06, 0.03]",
+            "box_m: [0.06, 0.0, 0.03]",
+            r"vehicle\.random_walk\.box_m\[1\]: got 0\.0",
+        ),
+    ],
+)
+def test_bad_irregular_scenario_names_file_and_key(
+    tmp_path: Path, old: str, new: str, pattern: str
+) -> None:
+    assert old in IRREGULAR
+    path = write(tmp_path, "bad.yaml", IRREGULAR.replace(old, new))
+    with pytest.raises(ConfigError, match=r"bad\.yaml: " + pattern):
+        load_scenario(path)
+
+
+def test_irregular_vehicle_needs_some_motion(tmp_path: Path) -> None:
+    text = (
+        IRREGULAR.split("  sines:", maxsplit=1)[0]
+        + "  sines: []\nmaster:\n  q0: [0, 0, 0, 0, 0, 0]\n"
+    )
+    with pytest.raises(ConfigError, match=r"vehicle\.sines: got \(\), expected at least one"):
+        load_scenario(write(tmp_path, "bad.yaml", text))
 
 
 def simulate(s: Scenario, seed: int, seconds: float) -> tuple[list[object], list[float]]:

@@ -330,8 +330,10 @@ def count_violations(
     difference across ``DIFF_WINDOW`` periods: a B-spline-weighted average of
     the true derivative, so it exceeds the limit only where the true one does,
     plus the most quantisation can add (``e = quantum/2`` per value: ``2e/T``,
-    ``4e/T²``, ``8e/T³`` for a window ``T``). Excursions shorter than the window
-    can be missed; the output stage's own unquantised checks are in the tests.
+    ``4e/T²``, ``8e/T³`` for a window ``T``: 4 mm/s, 0.04 rad/s², 0.1 rad/s³
+    at 100 Hz and 0.0002 rad). Excursions shorter than the window are averaged
+    down (a 5 rad/s oscillation's jerk by 12 %) and can be missed; the output
+    stage's own unquantised checks are in the tests.
     Returns the count of flagged commands per kind and ``total`` (flagged by
     any kind, counted once).
     """
@@ -389,6 +391,7 @@ class Job:
     index: int
     seed: int
     controller: str
+    duration_s: float = DURATION_S
 
 
 def _quiet() -> None:
@@ -405,6 +408,7 @@ def run_job(job: Job) -> dict[str, Any]:
         case.scenario(),
         controller=cast(ControllerName, job.controller),
         sim_cfg=true_world_config(cfg, case),
+        duration_s=job.duration_s,
     )
     dev = res.deviation()
     log = res.log
@@ -702,11 +706,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="comma-separated subset (uncompensated is always run)",
     )
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument(
+        "--duration",
+        type=float,
+        default=DURATION_S,
+        help=f"seconds per run (default {DURATION_S:g}; shorter only for smoke tests)",
+    )
     args = ap.parse_args(argv)
     _quiet()
     n = args.cases if args.cases is not None else (QUICK_CASES if args.quick else DEFAULT_CASES)
     if n < 1:
         ap.error("--cases must be ≥ 1")
+    if not ENGAGE_S + 1.0 <= args.duration <= DURATION_S:
+        ap.error(f"--duration must lie in [{ENGAGE_S + 1.0:g}, {DURATION_S:g}] s")
     controllers = ["uncompensated"] + [
         c.strip() for c in args.controllers.split(",") if c.strip() and c.strip() != "uncompensated"
     ]
@@ -724,7 +736,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"# mount error (truth - config): {list(case.mount_error_m)} m, "
                 f"{list(case.mount_error_deg)} deg\n" + text
             )
-    jobs = [Job(i, s, c) for i, s in enumerate(seeds) for c in controllers]
+    jobs = [Job(i, s, c, args.duration) for i, s in enumerate(seeds) for c in controllers]
     wall0 = time.perf_counter()
     rows = run_jobs(jobs, args.workers)
     wall = time.perf_counter() - wall0
@@ -735,7 +747,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "meta": {
             "base_seed": args.seed,
             "n_cases": n,
-            "duration_s": DURATION_S,
+            "duration_s": args.duration,
             "engage_s": ENGAGE_S,
             "workers": args.workers,
             "wall_time_s": wall,
