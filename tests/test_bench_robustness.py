@@ -14,8 +14,9 @@ from types import ModuleType
 import numpy as np
 import pytest
 
-from orion_daemon.config import Config, load_config
-from orion_daemon.limits import JointLimit
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
 from orion_daemon.sim.scenario import IrregularVehicle, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

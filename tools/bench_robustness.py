@@ -76,14 +76,15 @@ REPO = Path(__file__).resolve().parents[1]
 # This checkout's package, whatever an editable install elsewhere points at.
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-import yaml  # noqa: E402
+import numpy as np
+import yaml
 
-from orion_daemon.config import Config, load_config  # noqa: E402
-from orion_daemon.limits import JointLimit  # noqa: E402
-from orion_daemon.logs import configure_logging  # noqa: E402
-from orion_daemon.sim.cosim import ControllerName, run_cosim  # noqa: E402
-from orion_daemon.sim.scenario import Scenario, scenario_from_dict  # noqa: E402
+from orion_daemon.config.limits import JointLimit
+from orion_daemon.config.load import load_config
+from orion_daemon.config.model import Config
+from orion_daemon.runtime.logs import configure_logging
+from orion_daemon.sim.cosim import ControllerName, run_cosim
+from orion_daemon.sim.scenario import Scenario, scenario_from_dict
 
 HWCONFIG = REPO / "hwconfig" / "orion7p.yaml"
 RESULTS = REPO / "docs" / "results"

@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from orion_daemon.predict import Prediction, PredictorStats
-from orion_daemon.records import NavSample
+from orion_daemon.core.records import NavSample
+from orion_daemon.motion.predict import Prediction, PredictorStats
 from orion_daemon.sim.vehicle import VehicleMotion
 
 #: Half-step of the central difference that gives the acceleration, s.
@@ -26,7 +26,7 @@ ACCEL_STEP_S = 1e-3
 
 
 class TruthPredictor:
-    """A :class:`~orion_daemon.predict.Predictor` answering with the true vehicle state.
+    """A :class:`~orion_daemon.motion.predict.Predictor` answering with the true vehicle state.
 
     ``predict(t)`` returns the true pose, its exact rate and (central
     difference of the rate) its acceleration at scenario time
