@@ -76,13 +76,14 @@ def bench_json() -> dict[str, object]:
 def test_json_contract(bench_json: dict[str, object]) -> None:
     rows = bench_json["rows"]
     assert isinstance(rows, list)
-    assert sorted(r["controller"] for r in rows) == ["ours", "paper", "uncompensated"]
+    assert sorted(r["controller"] for r in rows) == ["oracle", "ours", "paper", "uncompensated"]
     for r in rows:
         assert r["scenario"] == "paper_r20_20_00_s05"
         for key in ("rms_cm", "max_cm"):
             assert set(r[key]) == {"x", "y", "z"}
             assert all(isinstance(v, float) and v >= 0.0 for v in r[key].values())
         assert all(r["rms_cm"][a] <= r["max_cm"][a] + 1e-12 for a in "xyz")
+        assert 0.0 <= r["orient_rms_deg"] <= r["orient_max_deg"] + 1e-12
     tuning = bench_json["paper_tuning"]
     assert isinstance(tuning, dict)
     assert tuning["mu"] == PAPER_TUNED.mu
@@ -93,9 +94,11 @@ def test_compensation_reduces_the_deviation(bench_json: dict[str, object]) -> No
     rows = {r["controller"]: r for r in bench_json["rows"]}  # type: ignore[attr-defined]
     uncomp = rows["uncompensated"]["rms_cm"]
     # The vehicle moves in x and y only: those are the axes to compensate.
-    for name in ("paper", "ours"):
+    for name in ("paper", "ours", "oracle"):
         for axis in ("x", "y"):
             assert rows[name]["rms_cm"][axis] < 0.5 * uncomp[axis], (name, axis, rows)
+    # The oracle knows the future: nothing the predictor can do beats it by much.
+    assert rows["oracle"]["rms_norm_cm"] < 1.1 * rows["ours"]["rms_norm_cm"]
 
 
 def test_controllers_select_their_variants(cfg: Config) -> None:
@@ -103,6 +106,9 @@ def test_controllers_select_their_variants(cfg: Config) -> None:
     ours = CONTROLLERS["ours"]
     assert ours is not None
     assert ours(cfg) == cfg
+    oracle = CONTROLLERS["oracle"]
+    assert oracle is not None
+    assert oracle(cfg) == cfg  # ours' configuration; its predictor is swapped by the cosim
     paper = paper_controller(dataclasses.replace(PAPER_TUNED, mu=0.7, lam=0.1, gain=3.0))(cfg)
     assert paper.predictor.kind == "paper"
     assert (paper.predictor.paper.mu, paper.predictor.paper.lam) == (0.7, 0.1)

@@ -7,25 +7,29 @@ Regenerate everything in docs/results/ (table1.md, table1.csv, table1.json, fig*
 
 Every scenario in orion_daemon/sim/scenarios/ runs in the in-process co-simulation
 (daemon + simulated plant + navigation sensor, virtual time, deterministic per
-seed) with three controllers on the same plant and the same sensor noise:
+seed) with four controllers on the same plant and the same sensor noise:
 
 * ``uncompensated``: bypass, compensation never engaged;
 * ``paper``: the seed paper's method (eq. 1 predictor with one μ/λ set for all
   rows, eq. 2 target, PD speed controller as output; no feed-forward, no
-  smoothing), :func:`orion_daemon.sim.cosim.paper_controller`;
-* ``ours``: hwconfig/orion7p.yaml as shipped.
+  smoothing, no rate-bounded IK), :func:`orion_daemon.sim.cosim.paper_controller`;
+* ``ours``: hwconfig/orion7p.yaml as shipped;
+* ``oracle``: ``ours`` fed the true future vehicle pose (same IK, output
+  stage, limits and lookahead): the arm's own limit, so ours − oracle is
+  the prediction's share of a row's error.
 
 The score is the tool tip's world-frame displacement from where it was when
 compensation engaged (:func:`orion_daemon.sim.cosim.tip_deviation`): RMS and
-max per axis, cm.
+max per axis, cm; and the tool's orientation error, RMS and max in degrees.
 
-Options: ``--quick`` (2 scenarios x 3 controllers x 15 s, for CI; writes
+Options: ``--quick`` (2 scenarios x 4 controllers x 15 s, for CI; writes
 nothing unless ``--out`` is given), ``--json`` (one JSON object on stdout:
-``{"rows": [{"scenario", "controller", "rms_cm": {x,y,z}, "max_cm": {x,y,z}}],
-...}``), ``--tune-paper`` (grid search of the paper controller's μ/λ and
-speed gain over all Table I rows, objective: mean over rows of the 3-D RMS tip
-deviation; writes docs/results/paper_tuning.json and benchmarks with the
-result), ``--scenarios a,b``, ``--duration S``, ``--no-plots``.
+``{"rows": [{"scenario", "controller", "rms_cm": {x,y,z}, "max_cm": {x,y,z},
+"orient_rms_deg", ...}], "table": [...], "orientation": [...], ...}``),
+``--tune-paper`` (grid search of the paper controller's μ/λ and speed gain
+over all Table I rows, objective: mean over rows of the 3-D RMS tip deviation;
+writes docs/results/paper_tuning.json and benchmarks with the result),
+``--scenarios a,b``, ``--duration S``, ``--no-plots``.
 Two worker processes (the target machine has two cores).
 """
 
@@ -69,7 +73,7 @@ from orion_daemon.sim.scenario import Scenario, load_scenario
 
 RESULTS = REPO / "docs" / "results"
 HWCONFIG = REPO / "hwconfig" / "orion7p.yaml"
-CONTROLLER_NAMES = ("uncompensated", "paper", "ours")
+CONTROLLER_NAMES = ("uncompensated", "paper", "ours", "oracle")
 AXES = ("x", "y", "z")
 QUICK_SCENARIOS = ("paper_r20_20_00_s05", "paper_r10_10_10_s02")
 QUICK_DURATION_S = 15.0
@@ -144,6 +148,8 @@ def run_job(job: Job) -> dict[str, Any]:
         "max_cm": dict(zip(AXES, dev.max_cm, strict=True)),
         "rms_norm_cm": dev.rms_norm_cm,
         "max_norm_cm": dev.max_norm_cm,
+        "orient_rms_deg": dev.orient_rms_deg,
+        "orient_max_deg": dev.orient_max_deg,
         "duration_s": res.duration_s,
         "t_engage_s": res.t_engage_s,
         "engaged": res.engage is not None and res.engage.ok,
@@ -253,11 +259,29 @@ def table_rows(
     return rows
 
 
+def orientation_rows(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per scenario: the tool's orientation error, RMS and max in degrees."""
+    by = {(r["scenario"], r["controller"]): r for r in results}
+    rows = []
+    for name in sorted({r["scenario"] for r in results}, key=_scenario_order):
+        row: dict[str, Any] = {"scenario": name}
+        for c in CONTROLLER_NAMES:
+            r = by.get((name, c))
+            row[f"{c}_rms_deg"] = None if r is None else r["orient_rms_deg"]
+            row[f"{c}_max_deg"] = None if r is None else r["orient_max_deg"]
+        rows.append(row)
+    return rows
+
+
 def _scenario_order(name: str) -> tuple[int, str]:
     return (0 if name.startswith("paper_") else 1, name)
 
 
-def markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
+def markdown(
+    rows: Sequence[dict[str, Any]],
+    meta: dict[str, Any],
+    orientation: Sequence[dict[str, Any]] = (),
+) -> str:
     tuning = meta["paper_tuning"]
     out = io.StringIO()
     out.write("# Compensation benchmark (seed paper, Table I form)\n\n")
@@ -272,14 +296,16 @@ def markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
         f"Paper method: eq. 1 with μ = {tuning['mu']}, λ = {tuning['lam']} "
         f"(horizon {tuning['horizon_s']} s), PD speed controller gain {tuning['gain']} 1/s, "
         f"kd {tuning['kd']} s; one set for all rows (`--tune-paper`). "
-        "Ours: hwconfig/orion7p.yaml as shipped.\n\n"
+        "Ours: hwconfig/orion7p.yaml as shipped. Oracle: ours fed the true future "
+        "vehicle pose (same IK, output stage, limits and lookahead): what is left is the "
+        "arm's, the rest of ours is prediction.\n\n"
     )
     out.write(
         "| movement radius x/y/z [cm] | speed [cm/s] | axis | Table I | uncomp. RMS | "
-        "uncomp. max | paper RMS | paper max | ours RMS | ours max | ours/paper | "
-        "ours/uncomp. |\n"
+        "uncomp. max | paper RMS | paper max | ours RMS | ours max | oracle RMS | oracle max | "
+        "ours/paper | ours/uncomp. |\n"
     )
-    out.write("|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    out.write("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     last = None
     for r in rows:
         first = r["scenario"] != last
@@ -291,8 +317,23 @@ def markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
             f"{_fmt(r['uncompensated_rms_cm'])} | {_fmt(r['uncompensated_max_cm'])} | "
             f"{_fmt(r['paper_rms_cm'])} | {_fmt(r['paper_max_cm'])} | "
             f"**{_fmt(r['ours_rms_cm'])}** | {_fmt(r['ours_max_cm'])} | "
+            f"{_fmt(r.get('oracle_rms_cm'))} | {_fmt(r.get('oracle_max_cm'))} | "
             f"{_fmt(r['ours_over_paper'])} | {_fmt(r['ours_over_uncompensated'], 3)} |\n"
         )
+    if orientation:
+        out.write(
+            "\nTool orientation error (the tool's rotation away from the orientation held at "
+            "engagement), RMS / max in degrees:\n\n| scenario | "
+            + " | ".join(CONTROLLER_NAMES)
+            + " |\n|---|"
+            + "---|" * len(CONTROLLER_NAMES)
+            + "\n"
+        )
+        for o in orientation:
+            cells = [
+                f"{_fmt(o[f'{c}_rms_deg'])} / {_fmt(o[f'{c}_max_deg'])}" for c in CONTROLLER_NAMES
+            ]
+            out.write(f"| {o['scenario']} | " + " | ".join(cells) + " |\n")
     out.write(
         f"\nScenarios without a Table I figure are named by file. Wall time "
         f"{meta['wall_time_s']:.0f} s with {meta['workers']} workers.\n"
@@ -318,7 +359,12 @@ def plots(results: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     by = {(r["scenario"], r["controller"]): r for r in results if "series" in r}
-    colours = {"uncompensated": "0.6", "paper": "tab:orange", "ours": "tab:blue"}
+    colours = {
+        "uncompensated": "0.6",
+        "paper": "tab:orange",
+        "ours": "tab:blue",
+        "oracle": "tab:green",
+    }
     written = []
 
     if (FIG3, "paper") in by and (FIG3, "ours") in by:
@@ -464,6 +510,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     results = run_jobs(jobs, args.workers)
     bench_wall = time.perf_counter() - t_bench
     rows = table_rows(results, scenarios)
+    orientation = orientation_rows(results)
     meta = {
         "paper_tuning": dataclasses.asdict(tuning),
         "duration_label": f"{duration:g} s" if duration else "the full duration",
@@ -472,7 +519,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "workers": args.workers,
         "quick": args.quick,
     }
-    md = markdown(rows, meta)
+    md = markdown(rows, meta, orientation)
     summary = {
         "rows": [
             {
@@ -484,6 +531,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "max_cm",
                     "rms_norm_cm",
                     "max_norm_cm",
+                    "orient_rms_deg",
+                    "orient_max_deg",
                     "duration_s",
                     "wall_time_s",
                 )
@@ -491,6 +540,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for r in results
         ],
         "table": rows,
+        "orientation": orientation,
         **meta,
     }
     if out_dir is not None:
