@@ -434,12 +434,31 @@ def run_job(job: Job) -> dict[str, Any]:
     }
 
 
-def run_jobs(jobs: Sequence[Job], workers: int) -> list[dict[str, Any]]:
+def run_jobs(jobs: Sequence[Job], workers: int, progress: bool = False) -> list[dict[str, Any]]:
+    """Every job, in order; ``progress``: one line on stderr per finished run."""
+    t0 = time.perf_counter()
+
+    def report(k: int, r: dict[str, Any]) -> None:
+        if progress:
+            print(
+                f"[{k}/{len(jobs)} {time.perf_counter() - t0:6.0f} s] {r['case']} "
+                f"{r['controller']}: RMS |d| {r['rms_norm_cm']:.2f} cm",
+                file=sys.stderr,
+                flush=True,
+            )
+
     if workers <= 1:
-        return [run_job(j) for j in jobs]
+        out = []
+        for k, j in enumerate(jobs, 1):
+            out.append(run_job(j))
+            report(k, out[-1])
+        return out
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_quiet) as ex:
-        return list(ex.map(run_job, jobs, chunksize=1))
+        futures = [ex.submit(run_job, j) for j in jobs]
+        for k, f in enumerate(concurrent.futures.as_completed(futures), 1):
+            report(k, f.result())
+        return [f.result() for f in futures]
 
 
 # ------------------------------------------------------------------ summary
@@ -707,6 +726,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="comma-separated subset (uncompensated is always run)",
     )
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--progress", action="store_true", help="a line on stderr per finished run")
     ap.add_argument(
         "--duration",
         type=float,
@@ -739,7 +759,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
     jobs = [Job(i, s, c, args.duration) for i, s in enumerate(seeds) for c in controllers]
     wall0 = time.perf_counter()
-    rows = run_jobs(jobs, args.workers)
+    rows = run_jobs(jobs, args.workers, progress=args.progress)
     wall = time.perf_counter() - wall0
     names = [c.name for c in cases]
     result: dict[str, Any] = {

@@ -2,7 +2,7 @@
 
 Two ways to run:
 
-* ``orion-sim --scenario X --inprocess [--controller ours|paper|uncompensated] [--json]``
+* ``orion-sim --scenario X --inprocess [--controller ours|paper|oracle|uncompensated] [--json]``
   runs the daemon and the simulator together in virtual time (a 60 s scenario
   takes seconds) and prints the true tool-tip deviation, uncompensated against
   the chosen controller;
@@ -43,7 +43,7 @@ from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, list_scenarios, load_scenario
 
 DEFAULT_SCENARIOS = SCENARIOS
-CONTROLLER_CHOICES = ("ours", "paper", "uncompensated")
+CONTROLLER_CHOICES = ("ours", "paper", "oracle", "uncompensated")
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -146,14 +146,21 @@ def resolve_scenario(arg: str, directory: Path) -> Path:
 
 
 def _fmt_dev(label: str, dev: TipDeviation, wall: float | None) -> str:
-    cells = [*dev.rms_cm, *dev.max_cm, dev.rms_norm_cm, dev.max_norm_cm]
+    cells = [
+        *dev.rms_cm,
+        *dev.max_cm,
+        dev.rms_norm_cm,
+        dev.max_norm_cm,
+        dev.orient_rms_deg,
+        dev.orient_max_deg,
+    ]
     tail = f" {wall:8.2f}" if wall is not None else ""
     return f"{label:<15}" + "".join(f" {c:7.2f}" for c in cells) + tail
 
 
 DEV_HEADER = (
     f"{'':<15} {'rms x':>7} {'rms y':>7} {'rms z':>7} {'max x':>7} {'max y':>7} {'max z':>7}"
-    f" {'|d|rms':>7} {'|d|max':>7}"
+    f" {'|d|rms':>7} {'|d|max':>7} {'°rms':>7} {'°max':>7}"
 )
 
 
@@ -204,7 +211,7 @@ def run_inprocess(
         return EXIT_OK
     print(
         f"scenario {scenario.name}: {chosen.duration_s:g} s virtual time, seed {chosen.seed}; "
-        f"true tool-tip deviation from t = {t_from:g} s [cm]"
+        f"true tool-tip deviation from t = {t_from:g} s [cm; orientation °]"
     )
     print(DEV_HEADER + f" {'real s':>8}")
     for name, res in results.items():
@@ -276,7 +283,7 @@ def realtime_summary(
     if dev is None:
         lines.append("tip deviation: no samples after the engage time")
     else:
-        lines.append(f"true tool-tip deviation from t = {dev.t_from:g} s [cm]")
+        lines.append(f"true tool-tip deviation from t = {dev.t_from:g} s [cm; orientation °]")
         lines.append(DEV_HEADER)
         lines.append(_fmt_dev("this run", dev, None))
     return "\n".join(lines)
