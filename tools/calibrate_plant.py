@@ -29,8 +29,8 @@ the row sums keep one bad axis from being traded against another.
 ``--q0 a,b,c,d,e,f`` tries another working pose for every row (the pose review);
 ``--json`` prints one JSON object (cells, ratios, counts) on stdout.
 
-The paper's method is run without ``ours``' IK rate bound
-(:func:`paper_no_rate_bound`): the paper had none.
+The paper's method is :func:`~orion_daemon.sim.cosim.paper_controller` as the
+benchmark runs it (``PAPER_TUNED``, no IK rate bound: the paper had none).
 """
 
 from __future__ import annotations
@@ -136,14 +136,6 @@ class Job:
     q0: tuple[float, ...] | None = None
 
 
-def paper_no_rate_bound(cfg: Config) -> Config:
-    """The paper's method alone: ``paper_controller()`` without ``ours``' IK rate bound."""
-    cfg = paper_controller()(cfg)
-    return dataclasses.replace(
-        cfg, compensation=dataclasses.replace(cfg.compensation, ik_rate_bound=0.0)
-    )
-
-
 def run_job(job: Job) -> tuple[float, float, float]:
     configure_logging("warning")
     if job.candidate is None:
@@ -161,7 +153,7 @@ def run_job(job: Job) -> tuple[float, float, float]:
     res = run_cosim(
         cfg,
         scenario,
-        controller=paper_no_rate_bound,
+        controller=paper_controller(),
         duration_s=job.duration_s,
         plant_params=plant,
     )
