@@ -19,6 +19,8 @@ failed to boot or to set up the vcan links. Settings (environment variables):
     VCAN_TIER_MEMORY        guest memory (default 2G)
     VCAN_TIER_CPUS          guest CPUs (default 2)
     VCAN_TIER_KVM           1 to let the guest use KVM (default 0: TCG, always works)
+    VCAN_TIER_PROFILE       rate profile of tests/vcan/test_e2e.py: shipped | tcg-guest
+                            (default: tcg-guest in the guest, shipped on a host with vcan)
     VCAN_TIER_RESULTS       folder kept for the guest's console log and JUnit XML
                             (default: a temporary folder, removed after a green run)
 """
@@ -258,6 +260,8 @@ def guest_script(
         "PYTHONDONTWRITEBYTECODE": "1",
         "PYTHONUNBUFFERED": "1",
         "VCAN_TIER_IN_GUEST": "1",
+        # tests/vcan/test_e2e.py's rate profile (empty: tcg-guest in the guest).
+        "VCAN_TIER_PROFILE": os.environ.get("VCAN_TIER_PROFILE", ""),
         "MPLBACKEND": "Agg",
         "TMPDIR": "/tmp",
         # /root is read-only in the guest; anything that writes under $HOME goes here.

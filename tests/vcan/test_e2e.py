@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from orion_daemon.codec import Codec, Rejected, crc8
 from orion_daemon.compensation import pose6_to_se3
 from orion_daemon.config import Config, load_config
+from orion_daemon.daemon import INPUT_ROLES
 from orion_daemon.kinematics import ArmKinematics, IkParams, load_arm_model
 from orion_daemon.modes import Mode, Status
 from orion_daemon.records import ArmFeedbackHalf, CommandHalf, MasterArmHalf, NavSample, Record
@@ -64,21 +65,43 @@ JAW_STEP = 0.00005  # jaw resolution on the wire, m
 START_TIMEOUT = 90.0
 PROCESS_LIFETIME = 600.0
 ORIONCTL_TIMEOUT = 60.0
-# The simulated master arm and arm send at 50 Hz instead of the config's 100 Hz: under
-# TCG the guest's two CPUs cannot run the daemon, the simulator at full rate and the
-# test in real time (the daemon's 100 Hz command task overran more than half its ticks).
-# The daemon itself runs the shipped config; its input timeouts are 0.1 s.
-SIM_INPUT_PERIOD_S = 0.02
+
+
+@dataclass(frozen=True)
+class RateProfile:
+    """The rates the daemon and the simulator run at in this tier (a config overlay)."""
+
+    name: str
+    command_hz: float
+    compensation_hz: float
+    predictor_hz: float
+    #: The simulated master arm's and arm's frame period (master and feedback), s.
+    input_period_s: float
+    #: The canplayer fixture's timestamps are stretched by this factor.
+    playback_stretch: float
+
+
+#: The shipped configuration's rates: where the kernel has vcan (a real machine).
+SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
+#: The emulated (TCG) guest of tools/vcan_tier.py cannot hold the shipped rates: its two
+#: vCPUs run the daemon, the simulator, candump and the test at ~1/20 of native speed
+#: (docs/vcan-tier.md). Every rate is halved; in virtual time (tests/test_compensated.py
+#: rates, scored as below) this profile holds the tool as well as the shipped one.
+TCG_GUEST = RateProfile("tcg-guest", 50.0, 25.0, 25.0, 0.02, 2.0)
+PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
+#: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
+PROFILE = PROFILES[
+    os.environ.get("VCAN_TIER_PROFILE")
+    or (TCG_GUEST.name if os.environ.get("VCAN_TIER_IN_GUEST") == "1" else SHIPPED.name)
+]
 # Compensated run: seconds recorded after engagement, and the start of the scored
 # window within it.
 COMP_WINDOW_S = 20.0
 COMP_SETTLE_S = 2.0
-# World tool deviation allowed while compensated, per axis (see the test): the
-# in-process tolerance when the daemon keeps its command rate, else a looser one.
+# World tool deviation allowed while compensated, per axis: the in-process tolerance.
 RMS_TOLERANCE_M, MAX_TOLERANCE_M = 0.01, 0.03
-STARVED_RMS_TOLERANCE_M, STARVED_MAX_TOLERANCE_M = 0.025, 0.05
-# "Keeps its rate": at least this share of the configured command rate on the bus.
-RATE_KEPT = 0.95
+# A periodic stream "keeps its rate" with at least this share of its frames on the bus.
+RATE_SHARE = 0.95
 
 ID_COMMAND_A, ID_COMMAND_B, ID_COMMAND_AUX = 0x100, 0x101, 0x102
 ID_COMMANDS = (ID_COMMAND_A, ID_COMMAND_B, ID_COMMAND_AUX)
@@ -307,6 +330,7 @@ class Rig:
     cfg: Config
     codec: Codec
     workdir: Path
+    config_path: Path
     socket: Path
     daemon: ManagedProcess
     sim: ManagedProcess | None = None
@@ -369,15 +393,16 @@ def start_process(rig_dir: Path, program: str, *args: str) -> ManagedProcess:
 @pytest.fixture(scope="module")
 def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     """orion-daemon on vcan0/vcan1 for the whole module, up once its log says so."""
-    cfg = load_config(CONFIG)
     workdir = tmp_path_factory.mktemp("e2e")
+    config_path = profile_config(workdir)
+    cfg = load_config(config_path)
     socket_path = workdir / "control.sock"
     started = time.monotonic()
     daemon = start_process(
         workdir,
         "orion-daemon",
         "--config",
-        str(CONFIG),
+        str(config_path),
         "--interface",
         "socketcan",
         "--channel-map",
@@ -385,24 +410,34 @@ def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) ->
         "--socket",
         str(socket_path),
     )
-    rig = Rig(cfg, Codec.from_config(cfg), workdir, socket_path, daemon, processes=[daemon])
+    rig = Rig(
+        cfg, Codec.from_config(cfg), workdir, config_path, socket_path, daemon, processes=[daemon]
+    )
     try:
         daemon.wait_for_output('"daemon_started"', timeout=START_TIMEOUT, stream="stderr")
-        print(f"\norion-daemon up in {time.monotonic() - started:.1f} s")
+        print(
+            f"\norion-daemon up in {time.monotonic() - started:.1f} s; rate profile"
+            f" {PROFILE.name}: commands {PROFILE.command_hz:g} Hz, compensation"
+            f" {PROFILE.compensation_hz:g} Hz, predictor {PROFILE.predictor_hz:g} Hz,"
+            f" master and feedback every {1000 * PROFILE.input_period_s:g} ms"
+        )
         yield rig
     finally:
         for process in reversed(rig.processes):
             process.stop()
 
 
-def sim_config(workdir: Path) -> Path:
-    """The shipped config with the simulator's master and feedback period changed."""
+def profile_config(workdir: Path) -> Path:
+    """The shipped config with the rates of :data:`PROFILE` (daemon and simulator alike)."""
     raw = yaml.safe_load(CONFIG.read_text())
     raw["arm"]["urdf"] = str((CONFIG.parent / raw["arm"]["urdf"]).resolve())
     raw["can"]["dbc"] = str((CONFIG.parent / raw["can"]["dbc"]).resolve())
     for stream in ("master", "feedback"):
-        raw["can"][stream]["period_s"] = SIM_INPUT_PERIOD_S
-    path = workdir / "sim.yaml"
+        raw["can"][stream]["period_s"] = PROFILE.input_period_s
+    raw["tasks"]["command_hz"] = PROFILE.command_hz
+    raw["tasks"]["compensation_hz"] = PROFILE.compensation_hz
+    raw["tasks"]["predictor_hz"] = PROFILE.predictor_hz
+    path = workdir / f"profile-{PROFILE.name}.yaml"
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return path
 
@@ -415,7 +450,7 @@ def with_sim(rig: Rig) -> Rig:
             rig.workdir,
             "orion-sim",
             "--config",
-            str(sim_config(rig.workdir)),
+            str(rig.config_path),
             "--scenario",
             SCENARIO,
             "--interface",
@@ -579,60 +614,86 @@ def test_bypass_master_frames_come_back_as_limited_commands(
 FIXTURE = REPO / "tests" / "data" / "cosim_paper_r10_comp.log"
 
 
+def stretched(lines: Sequence[str], factor: float) -> list[str]:
+    """``candump -L`` lines with the time since the first one multiplied by ``factor``."""
+    if factor == 1.0:
+        return list(lines)
+    t0 = float(lines[0].split()[0].strip("()"))
+    out = []
+    for line in lines:
+        stamp, rest = line.split(maxsplit=1)
+        t = t0 + factor * (float(stamp.strip("()")) - t0)
+        out.append(f"({t:.6f}) {rest}")
+    return out
+
+
 def test_canplayer_fixture_drives_the_daemon(
     rig: Rig, capture: CaptureFactory, tmp_path: Path
 ) -> None:
     """The committed co-simulation log (can0 = arm, can1 = nav) played onto vcan.
 
     Only its inputs are played: canplayer sends every frame of a log, and the recorded
-    daemon's commands and heartbeats would mix with the live daemon's.
+    daemon's commands and heartbeats would mix with the live daemon's. In the
+    tcg-guest profile its timestamps are stretched (master and feedback at 50 Hz).
     """
     assert rig.sim is None, "the playback needs the buses without the simulator: run it early"
     inputs = tmp_path / "inputs.log"
     own_ids = {f"{i:03X}" for i in (*ID_COMMANDS, ID_STATUS)}
     lines = FIXTURE.read_text().splitlines()
     played = [line for line in lines if line.split()[2].split("#")[0] not in own_ids]
+    played = stretched(played, PROFILE.playback_stretch)
     assert {line.split()[1] for line in played} == {"can0", "can1"}
     inputs.write_text("\n".join(played) + "\n")
     master_a = [parse_frame(line) for line in played if line.split()[2].startswith("110#")]
     q_master = {tuple(f.data[0:6]) for f in master_a if f is not None}
     assert len(q_master) == 1, "the fixture's master arm is expected to stand still"
 
-    recorder = capture({ARM: COMMANDS_AND_STATUS})
+    recorder = capture({ARM: (*COMMANDS_AND_STATUS, (ID_MASTER_A, 0x7FF))})
     recorder.wait(lambda f: f.frame_id == ID_STATUS, 30, "heartbeat")
     before = rig.status()
     started = time.time()
-    result = run_canutil(["canplayer", "-I", str(inputs), f"{ARM}=can0", f"{NAV}=can1"], 60)
+    result = run_canutil(["canplayer", "-I", str(inputs), f"{ARM}=can0", f"{NAV}=can1"], 120)
     finished = time.time()
     assert result.returncode == 0, result.stderr
     recorder.wait(lambda f: f.frame_id == ID_STATUS and f.t > finished, 30, "heartbeat after")
+    after = rig.status()
     recorder.stop()
     rig.assert_daemon_alive()
 
-    during = [f for f in recorder.frames() if started <= f.t <= finished]
-    commands = [f for f in during if f.frame_id == ID_COMMAND_A]
-    beats = [f for f in during if f.frame_id == ID_STATUS]
-    print(
-        f"\ncanplayer: {len(played)} frames in {finished - started:.1f} s, "
-        f"{len(commands)} ARM_CMD_A, {len(beats)} heartbeats"
-    )
-    after = rig.status()
+    frames = recorder.frames()
+    masters = [f for f in frames if f.frame_id == ID_MASTER_A and started <= f.t <= finished]
+    assert masters, "candump saw none of the played master frames"
+    # Bypass passes every master frame on at once as a command; the stale-master hold
+    # (which repeats the last command) starts only when no master frame came for the
+    # master timeout, so up to then every ARM_CMD_A answers one played master frame.
+    stale_s = rig.cfg.can.master.timeout_s
+    window = (masters[0].t, masters[-1].t + stale_s)
+    commands = [f for f in frames if f.frame_id == ID_COMMAND_A and window[0] <= f.t < window[1]]
+    # A hold tick may still repeat the earlier command before the first frame is read.
+    first = next((i for i, f in enumerate(commands) if tuple(f.data[0:6]) in q_master), 0)
+    commands = commands[first:]
+    beats = [f for f in frames if f.frame_id == ID_STATUS and started <= f.t <= finished]
     rejected = {
         reason: n - before["rejected"].get(reason, 0)
         for reason, n in after["rejected"].items()
         if n != before["rejected"].get(reason, 0)
     }
-    print(f"canplayer: rejected while playing {rejected}")
-    # Bypass: played master frames become commands with the master's angles. In a
-    # starved guest (no KVM) the kernel drops frames the daemon or candump could not
-    # read in time, so not every frame is seen: at least half must be, and the only
-    # rejections allowed are the alive-counter ones such losses cause — a skip, or a
-    # "repeat" when a multiple of 16 frames minus one was lost in a row (4-bit
-    # counter). Every frame of the log is valid: no CRC, range or ID rejections.
-    assert len(commands) >= 0.5 * len(master_a), (len(commands), len(master_a))
-    assert set(rejected) <= {"counter_skip", "counter_repeat"}, rejected
+    print(
+        f"\ncanplayer: {len(played)} frames in {finished - started:.1f} s"
+        f" ({len(master_a)} ARM_MASTER_A); candump saw {len(masters)} ARM_MASTER_A and"
+        f" {len(commands)} ARM_CMD_A answering them, {len(beats)} heartbeats; daemon"
+        f" rejected {rejected}"
+    )
+    # No frame is lost anywhere. The fixture's alive counters run on without a gap, so
+    # a played frame the daemon missed would show as a counter_skip (or, 15 in a row, a
+    # counter_repeat); one candump missed shows as a missing frame or counter gap here.
+    assert rejected == {}, rejected
+    assert len(masters) == len(master_a), "candump missed played master frames"
+    assert len(commands) == len(master_a), (len(commands), len(master_a))
+    gaps = [(b.counter - a.counter) % 16 for a, b in itertools.pairwise(commands)]
+    assert set(gaps) == {1}, Counter(gaps)
     assert all(f.crc_ok and f.mode == Mode.BYPASS for f in commands)
-    assert {tuple(f.data[0:6]) for f in commands[-100:]} == q_master
+    assert {tuple(f.data[0:6]) for f in commands} == q_master
     # The daemon took every stream: master, feedback and navigation fresh, predictor ready.
     fresh = [f for f in beats if ready_status(f)]
     assert fresh, [hex(f.faults) for f in beats]
@@ -811,29 +872,31 @@ def test_compensated_tool_holds_still_in_the_world(
         f" {t[scored][-1] - t[scored][0]:.1f} s: compensated RMS {cm(rms)} max {cm(peak)};"
         f" uncompensated RMS {cm(rms_moved)} max {cm(peak_moved)}"
     )
-    assert feedback.t.size >= 0.5 * COMP_WINDOW_S / SIM_INPUT_PERIOD_S, "feedback frames missing"
-    # The in-process tolerance (tests/test_compensated.py: virtual time, the commanded
-    # pose, the true vehicle motion) is 1 cm RMS and 3 cm max per axis, asserted here
-    # when the daemon keeps its command rate. Here the tool's pose is estimated from the
-    # bus, so it includes the 3 mm (1 sigma) navigation noise interpolated between 5 Hz
-    # fixes (~0.3 cm RMS, ~1 cm at a peak) and the simulated hydraulic arm.
-    # In the TCG guest the daemon alone needs more than its CPU: its 100 Hz command task
-    # misses 30-50 % of its ticks (each executed tick advances the trajectory by one
-    # period, so the output lags in time) and it reports IK_NOT_CONVERGED with
-    # COMP_SATURATED in 5-25 % of its heartbeats. Measured there: RMS 0.5-1.8 cm, max
-    # 1.4-3.9 cm per axis, against 6-15 cm RMS uncompensated. Defended for a starved
-    # daemon: 2.5 cm RMS and 5 cm max per axis, and in both cases the deviation's norm
-    # at most a quarter of the uncompensated one (RMS).
+    # Rates first: a starved run fails here, saying what it saw. Each executed command
+    # tick advances the trajectory one period, so a daemon that misses ticks lags in
+    # time and its tool deviation says nothing about the compensation.
     rate = len(commands) / COMP_WINDOW_S
-    kept = rate >= RATE_KEPT * rig.cfg.tasks.command_hz
-    rms_limit = RMS_TOLERANCE_M if kept else STARVED_RMS_TOLERANCE_M
-    max_limit = MAX_TOLERANCE_M if kept else STARVED_MAX_TOLERANCE_M
+    feedback_hz = len(feedback.t) / COMP_WINDOW_S
     print(
-        f"command rate {rate:.0f} Hz: {'kept' if kept else 'starved'}, tolerance"
-        f" {100 * rms_limit:g} cm RMS, {100 * max_limit:g} cm max per axis"
+        f"command rate {rate:.1f} Hz of {PROFILE.command_hz:g} (profile {PROFILE.name}),"
+        f" feedback {feedback_hz:.1f} Hz of {1 / PROFILE.input_period_s:g}; tolerance"
+        f" {100 * RMS_TOLERANCE_M:g} cm RMS, {100 * MAX_TOLERANCE_M:g} cm max per axis"
     )
-    assert (rms < rms_limit).all(), rms
-    assert (peak < max_limit).all(), peak
+    assert rate >= RATE_SHARE * PROFILE.command_hz, (
+        f"daemon starved: commands at {rate:.1f} Hz of {PROFILE.command_hz:g} (CPU {load})"
+    )
+    assert feedback_hz >= RATE_SHARE / PROFILE.input_period_s, (
+        f"simulator starved: feedback at {feedback_hz:.1f} Hz (CPU {load})"
+    )
+    # The in-process tolerance (tests/test_compensated.py: virtual time, the commanded
+    # pose, the true vehicle motion): 1 cm RMS and 3 cm max per axis. Here the tool's
+    # pose is estimated from the bus, so it includes the 3 mm (1 sigma) navigation noise
+    # interpolated between 5 Hz fixes (~0.3 cm RMS, ~1 cm at a peak) and the simulated
+    # hydraulic arm. The same score from a virtual-time run of this scenario (feedback
+    # angles, true vehicle pose, engaged at 2, 7 or 13 s): RMS 0.27-0.68 cm, max 0.65-1.18
+    # cm per axis, the shipped and the tcg-guest rates alike; uncompensated 6-15 cm RMS.
+    assert (rms < RMS_TOLERANCE_M).all(), rms
+    assert (peak < MAX_TOLERANCE_M).all(), peak
     norm_rms = float(np.sqrt((err**2).sum(axis=1).mean()))
     norm_rms_moved = float(np.sqrt((moved**2).sum(axis=1).mean()))
     assert norm_rms_moved > 0.05, norm_rms_moved
@@ -858,11 +921,37 @@ def cangen_frames(stdout: str) -> Counter[tuple[int, bytes]]:
     return sent
 
 
+def softnet_dropped() -> int:
+    """Frames the kernel dropped from its per-CPU input backlogs (/proc/net/softnet_stat)."""
+    lines = Path("/proc/net/softnet_stat").read_text().split("\n")
+    return sum(int(line.split()[1], 16) for line in lines if line.strip())
+
+
+def daemon_ids(cfg: Config, bus: str) -> frozenset[int]:
+    """The frame IDs the daemon accepts on ``bus`` (what its CAN edge listens to)."""
+    codec = Codec.from_config(cfg)
+    streams = {"master": cfg.can.master, "feedback": cfg.can.feedback, "nav": cfg.can.nav}
+    return frozenset(
+        codec.frame_id(role)
+        for stream, roles in INPUT_ROLES.items()
+        if streams[stream].bus == bus
+        for role in roles
+    )
+
+
+#: Random frames cangen sends, and the gap between them: 500 frames/s on top of the
+#: simulator's traffic, a rate the daemon reads in the guest with its socket queue
+#: (~200 frames) far from full. A -g 0 burst instead overflows the queue at once, and
+#: how many frames it then reads depends only on when it is scheduled.
+FLOOD_FRAMES = 1000
+FLOOD_GAP_MS = 2
+
+
 def test_random_flood_is_rejected_and_commands_stay_within_limits(
     with_sim: Rig, capture: CaptureFactory, spawn: SpawnFactory
 ) -> None:
     rig = with_sim
-    count = 5000
+    count = FLOOD_FRAMES
     recorder = capture({ARM: ((ID_STATUS, 0x7FF),)})
     recorder.wait(ready_status, START_TIMEOUT, "heartbeat with every input fresh")
     dump = dump_to_file(
@@ -872,8 +961,10 @@ def test_random_flood_is_rejected_and_commands_stay_within_limits(
     before = rig.status()
     tasks = {name: (t["ticks"], t["overruns"]) for name, t in before["tasks"].items()}
     print(f"\ndaemon tasks so far (ticks, overruns): {tasks}")
+    dropped_before = softnet_dropped()
     flood_from = time.time()
-    argv = ["cangen", ARM, "-I", "r", "-L", "r", "-D", "r", "-g", "0", "-p", "10", "-v"]
+    gap = ["-g", str(FLOOD_GAP_MS), "-p", "10"]  # -p: on a full tx queue wait, never drop
+    argv = ["cangen", ARM, "-I", "r", "-L", "r", "-D", "r", *gap, "-v"]
     result = run_canutil([*argv, "-n", str(count)], timeout=120)
     flood_to = time.time()
     assert result.returncode == 0, result.stderr
@@ -883,16 +974,32 @@ def test_random_flood_is_rejected_and_commands_stay_within_limits(
         lambda f: f.frame_id == ID_STATUS and f.t > flood_to + 1.0, 60, "heartbeat after the flood"
     )
     after = rig.status()
+    dropped = softnet_dropped() - dropped_before
     recorder.stop()
     rig.assert_daemon_alive()
 
     rise = {
         reason: n - before["rejected"].get(reason, 0) for reason, n in after["rejected"].items()
     }
-    print(f"flood of {count} random frames in {flood_to - flood_from:.2f} s: rejections {rise}")
-    # Most of a -g 0 burst overflows the daemon's socket buffer in the kernel (in the
-    # guest the daemon reads a few dozen of 5000); what it reads, it rejects and counts.
-    assert rise.get("unknown_id", 0) > 0, rise
+    received = after["frames"]["received"] - before["frames"]["received"]
+    # The daemon's sockets have no kernel filters (python-can opened without
+    # can_filters): every frame cangen sent reaches its arm-bus socket unless the kernel
+    # drops it. Of those, it accepts only its input IDs; every other ID must be counted
+    # as unknown_id, exactly. (cangen -I r sends 11-bit data frames, never RTR or error.)
+    listened = daemon_ids(rig.cfg, "arm")
+    unknown = sum(n for (frame_id, _), n in sent.items() if frame_id not in listened)
+    hits = count - unknown
+    print(
+        f"flood of {count} random frames in {flood_to - flood_from:.2f} s"
+        f" ({count / (flood_to - flood_from):.0f}/s): {unknown} with IDs the daemon does not"
+        f" listen to, {hits} with its input IDs; daemon received {received} frames in all,"
+        f" rejections {rise}; kernel backlog drops {dropped}"
+    )
+    assert rise.get("unknown_id", 0) == unknown, (
+        f"the daemon counted {rise.get('unknown_id', 0)} unknown IDs of the {unknown} sent:"
+        f" frames were lost before it read them (backlog drops {dropped}; the rest"
+        " overflowed its socket's receive queue)"
+    )
     assert after["mode"] in ("compensated", "hold"), after["mode"]
 
     # The daemon's own frames: everything on the command and status IDs minus what
