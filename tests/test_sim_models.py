@@ -16,7 +16,6 @@ from orion_daemon.sim.master import JointSine, MasterArm, MasterParams, SwitchEv
 from orion_daemon.sim.navsensor import DvlParams, NavSensor, NavSensorParams, Outage
 from orion_daemon.sim.plant import (
     ArmPlant,
-    FloatArray,
     JawPlantParams,
     JointPlantParams,
     PlantParams,
@@ -43,8 +42,6 @@ from orion_daemon.sim.vehicle import (
     body_linear_velocity,
     rpy_matrix,
 )
-
-from .plant_reference import ReferenceArmPlant
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT_YAML = ROOT / "hwconfig" / "sim_plant.yaml"
@@ -204,148 +201,6 @@ def test_advance_carries_fractions_of_a_sub_step() -> None:
     assert plant.time == pytest.approx(0.001)
     plant.advance(0.0255)
     assert plant.time == pytest.approx(0.026)
-
-
-# --- the vectorised plant against the sub-step reference --------------------------------
-
-#: How closely the two plants must agree. Both integrate the same recurrence (the same
-#: flows from the same quantised encoder angles); only floating-point summation order
-#: differs, so link angles and velocities differ by ~1e-15 (max 3e-15 rad measured on
-#: the trajectories below) and the telemetry is identical. 1e-9 rad would still catch
-#: a single encoder count read differently (it moves the joint by ~5e-9 rad per sub-step).
-AGREE_RAD = 1e-9
-
-
-def command_at(k: int) -> tuple[tuple[float, ...], float] | None:
-    """A compensation-like command stream every 10 ms with a 0.5 s gap (watchdog)."""
-    t = 0.01 * k
-    if 8.0 < t < 8.5:
-        return None
-    q = (
-        0.1 + 0.05 * math.sin(t),
-        0.5 + 0.2 * math.sin(0.5 * t),
-        -0.7 + (0.3 if t > 3.0 else 0.0),  # a step: saturates the elbow's valve
-        0.01 * t,
-        0.7 + 0.001 * math.sin(5.0 * t),  # inside the deadband
-        0.02 * math.sin(2.0 * t),  # reverses through the backlash
-    )
-    return q, 0.03 + 0.02 * math.sin(t)
-
-
-def trace(plant: ArmPlant | ReferenceArmPlant, chunks: list[float], scheduled: bool) -> FloatArray:
-    """Drive ``plant`` for 12 s, advancing in ``chunks`` (cycled) within each 10 ms frame.
-
-    With ``scheduled`` the frame's command is given ``after_s`` ahead instead of
-    advancing to it first (how the simulator hands commands to the plant).
-    """
-    rows = []
-    for k in range(1200):
-        cmd = command_at(k)
-        left = 0.010
-        if cmd is not None:
-            if scheduled and isinstance(plant, ArmPlant) and not plant.holds_after(0.003):
-                plant.command(cmd[0], cmd[1], after_s=0.003)  # advanced to below
-            else:
-                plant.advance(0.003)
-                plant.command(*cmd)
-                left = 0.007
-        i = 0
-        while left > 1e-12:
-            dt = min(chunks[i % len(chunks)], left)
-            plant.advance(dt)
-            left -= dt
-            i += 1
-        q_meas, jaw_meas = plant.measured()
-        rows.append(
-            (
-                *plant.true_q(),
-                *q_meas,
-                jaw_meas,
-                plant.jaw(),
-                *plant.true_velocity(),
-                *plant.setpoint(),
-                float(plant.timed_out),
-            )
-        )
-    return np.array(rows)
-
-
-@pytest.mark.parametrize(
-    ("chunks", "scheduled"),
-    [([0.007], False), ([0.007], True), ([0.001], False), ([0.0025, 0.0045], True)],
-)
-def test_vectorised_plant_reproduces_the_sub_step_reference(
-    chunks: list[float], scheduled: bool
-) -> None:
-    params = load_plant_params(PLANT_YAML)
-    ref = trace(ReferenceArmPlant(params, WORK_POSE, 0.02), chunks, scheduled=False)
-    new = trace(ArmPlant(params, WORK_POSE, 0.02), chunks, scheduled)
-    link, meas = slice(0, 6), slice(6, 12)
-    assert np.abs(new[:, link] - ref[:, link]).max() <= AGREE_RAD
-    np.testing.assert_array_equal(new[:, meas], ref[:, meas])  # the same encoder counts
-    np.testing.assert_allclose(new[:, 12:14], ref[:, 12:14], rtol=0, atol=1e-12)  # jaw
-    np.testing.assert_allclose(new[:, 14:20], ref[:, 14:20], rtol=0, atol=AGREE_RAD)
-    np.testing.assert_array_equal(new[:, 20:], ref[:, 20:])  # setpoints and the watchdog
-    assert ref[:, 26].any()  # the watchdog fired
-    assert not ref[:, 26].all()  # and released
-    moved = np.ptp(ref[:, link], axis=0) > 0.0
-    assert moved.tolist() == [True, True, True, True, False, True]  # pitch: in the deadband
-
-
-@pytest.mark.parametrize(
-    "changes",
-    [
-        {"ki": 2.0},  # integral state: sub-step by sub-step
-        {"kp": 2.0, "backlash_rad": 0.01},  # the link crosses the dead zone within frames
-        {"max_velocity": 1.0, "backlash_rad": 0.0},  # runs into the hard stop at 1.0
-    ],
-)
-def test_vectorised_plant_matches_the_reference_on_its_fallbacks(changes: dict[str, Any]) -> None:
-    params = one_joint(**changes)
-    plants: tuple[ReferenceArmPlant | ArmPlant, ...] = (
-        ReferenceArmPlant(params, (0.0,)),
-        ArmPlant(params, (0.0,)),
-    )
-    out: list[list[tuple[float, ...]]] = [[], []]
-    for k in range(400):
-        target = (1.5 if k < 200 else -0.2 * (k % 7),)
-        for plant, rows in zip(plants, out, strict=True):
-            plant.command(target, 0.0)
-            plant.advance(0.02)
-            rows.append((*plant.true_q(), *plant.measured()[0], *plant.true_velocity()))
-    np.testing.assert_allclose(np.array(out[1]), np.array(out[0]), rtol=0, atol=AGREE_RAD)
-
-
-def test_encoder_on_the_link_matches_the_reference() -> None:
-    params = dataclasses.replace(one_joint(backlash_rad=0.01), encoder="link")
-    plants: tuple[ReferenceArmPlant | ArmPlant, ...] = (
-        ReferenceArmPlant(params, (0.0,)),
-        ArmPlant(params, (0.0,)),
-    )
-    for k in range(300):
-        for plant in plants:
-            plant.command((0.3 * math.sin(0.05 * k),), 0.0)
-            plant.advance(0.01)
-        assert plants[1].true_q() == pytest.approx(plants[0].true_q(), abs=AGREE_RAD)
-        assert plants[1].measured() == plants[0].measured()
-
-
-def test_a_scheduled_command_takes_effect_when_the_plant_gets_there() -> None:
-    params = load_plant_params(PLANT_YAML)
-    plant = ArmPlant(params, WORK_POSE)
-    target = tuple(q + 0.05 for q in WORK_POSE)
-    assert plant.holds_after(0.0)  # never commanded
-    plant.command(WORK_POSE, 0.0)
-    plant.command(target, 0.01, after_s=0.0415)  # after 41 sub-steps
-    plant.advance(0.040)
-    assert plant.setpoint() == WORK_POSE  # not yet: 40 sub-steps done
-    plant.advance(0.001)
-    assert plant.setpoint() == target
-    plant.command(target, 0.0, after_s=0.1)
-    with pytest.raises(ValueError, match="time order"):
-        plant.command(target, 0.0, after_s=0.05)
-    assert not plant.holds_after(0.1 + params.command_timeout_s - 0.01)
-    assert plant.holds_after(0.1 + params.command_timeout_s + 0.01)
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:

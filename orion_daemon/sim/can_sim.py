@@ -6,9 +6,8 @@ navigation system. It owns one :class:`~orion_daemon.canbus.CanEdge` (the only
 module that touches python-can) and runs periodic tasks on an injected clock:
 
 * **arm** (``cfg.can.feedback.period_s``): the plant is advanced to ``now``
-  (its ≥ 1 kHz sub-steps integrated in one vectorised piece, see
-  :mod:`orion_daemon.sim.plant`) and ``feedback_a/b/aux`` go out from
-  :meth:`ArmPlant.measured`;
+  (it sub-steps at its own ≥ 1 kHz internally) and ``feedback_a/b/aux`` go out
+  from :meth:`ArmPlant.measured`;
 * **master** (``cfg.can.master.period_s``): ``master_a/b/aux`` from the
   scenario's :class:`~orion_daemon.sim.master.MasterArm`;
 * **nav**: every :class:`~orion_daemon.sim.navsensor.NavOutput` is sent at its
@@ -25,10 +24,8 @@ Commands are received like a real arm controller would: the command frames'
 CRC and alive counter are checked (a :class:`~orion_daemon.codec.CounterCheck`
 per frame ID; repeated or skipped counters and bad CRCs are rejected and
 counted in ``edge.stats.rejected``), and each accepted half (A: J1..J3,
-B: J4..J6) is applied to the plant's setpoint at the sub-step it arrived in
-(scheduled, so the plant integrates once per tick rather than once per
-frame), the jaw separately. When commands stop, the plant's own watchdog
-holds position.
+B: J4..J6) is applied to the plant's setpoint as it arrives, the jaw
+separately. When commands stop, the plant's own watchdog holds position.
 
 Time: the scenario runs on *scenario time* ``ts = clock.now() - t0`` where
 ``t0`` is the clock reading when :meth:`CanSimulator.run` starts, so the same
@@ -500,15 +497,11 @@ class CanSimulator:
         if self._t0 is None:
             return
         if isinstance(rec, CommandHalf | CommandAux):
-            # The plant takes the command at the sub-step it arrived in, when the next
-            # tick integrates to it (one integration per tick, not one per frame).
-            # Only a command that ends a watchdog hold needs the plant advanced first.
-            if self.plant.holds_after(rec.t - self._t_synced):
-                self._sync(rec.t)
-                if self.plant.timed_out:
-                    # the arm was holding: the half not in this frame stays where it is held
-                    self._cmd_q = list(self.plant.setpoint())
-                    self._cmd_jaw = self.plant.jaw()
+            self._sync(rec.t)
+            if self.plant.timed_out:
+                # the arm was holding: the half not in this frame stays where it is held
+                self._cmd_q = list(self.plant.setpoint())
+                self._cmd_jaw = self.plant.jaw()
             if isinstance(rec, CommandHalf):
                 self._cmd_q[rec.first_joint : rec.first_joint + 3] = rec.q
                 self.counters.command_halves_applied += 1
@@ -516,9 +509,7 @@ class CanSimulator:
                 self._cmd_jaw = rec.jaw
                 self.counters.command_aux_applied += 1
             self._cmd_mode = rec.mode
-            self.plant.command(
-                tuple(self._cmd_q), self._cmd_jaw, after_s=max(rec.t - self._t_synced, 0.0)
-            )
+            self.plant.command(tuple(self._cmd_q), self._cmd_jaw)
         elif isinstance(rec, StatusRecord):
             self.last_status = rec
             self.counters.status_received += 1
