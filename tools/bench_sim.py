@@ -24,13 +24,19 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from orion_daemon.config import load_config
 from orion_daemon.sim import can_sim
 from orion_daemon.sim.cosim import run_cosim
 from orion_daemon.sim.scenario import load_scenario
 
+try:
+    from orion_daemon.config.load import load_config
+except ImportError:  # a tree from before the package layout, to compare against
+    from orion_daemon.config import load_config  # type: ignore[attr-defined,no-redef]
+
 #: The tree whose simulator is measured (its config, scenario and code).
 REPO = Path(can_sim.__file__).resolve().parents[2]
+SCENARIO = "paper_r10_10_10_s02.yaml"
+SCENARIO_DIRS = (REPO / "orion_daemon" / "sim" / "scenarios", REPO / "tools" / "scenarios")
 WRAPPED = ("arm_tick", "master_tick", "truth_tick", "on_record", "send_nav")
 
 
@@ -63,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         feedback=dataclasses.replace(cfg.can.feedback, period_s=period),
     )
     cfg = dataclasses.replace(cfg, can=can)
-    scenario = load_scenario(REPO / "tools" / "scenarios" / "paper_r10_10_10_s02.yaml")
+    scenario = load_scenario(next(d / SCENARIO for d in SCENARIO_DIRS if (d / SCENARIO).is_file()))
     spent = dict.fromkeys(WRAPPED, 0.0)
     wrap(spent)
     result = run_cosim(cfg, scenario, controller="ours", duration_s=args.seconds, engage_at_s=2.0)
