@@ -172,7 +172,7 @@ _LIMITS = load_test_config().arm.joints
         min_size=1,
         max_size=6,
     ),
-    gain=st.floats(0.5, 50.0),
+    gain=st.floats(0.5, 20.0),  # the whole range the config and the socket accept
     kd=st.floats(0.0, 1.0),
     feedforward=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
 )
