@@ -34,6 +34,8 @@ from orion_daemon.clock import Clock
 from orion_daemon.config import ControlConfig
 from orion_daemon.errors import ConfigError
 from orion_daemon.modes import Mode
+from orion_daemon.subscription import QUEUE_DEFAULT, QUEUE_MAX, QUEUE_MIN, Subscription
+from orion_daemon.telemetry import EventDiff, sample
 
 PROTOCOL_VERSION = 1
 TELEMETRY_MIN_HZ = 0.1
@@ -61,6 +63,8 @@ COMMANDS: Mapping[str, Mapping[str, bool]] = {
     "relatch": {},
     "telemetry": {"rate_hz": False},
     "telemetry_stop": {},
+    "subscribe": {"rate_hz": False, "queue": False},
+    "unsubscribe": {},
 }
 ENVELOPE = frozenset({"v", "id", "cmd"})
 #: Error codes that mean the request itself was rejected (counted in stats()).
@@ -122,6 +126,7 @@ class _Client:
         self.transport = writer.transport
         self.closed = False
         self.telemetry: asyncio.Task[None] | None = None
+        self.subscription: Subscription | None = None
         self.rejects = 0
         pid, uid = _peer_credentials(writer.get_extra_info("socket")) or (None, None)
         self.log = server.log.bind(client=number, peer_pid=pid, peer_uid=uid)
@@ -160,10 +165,19 @@ class _Client:
             return
         self.closed = True
         self.stop_telemetry()
+        self.stop_subscription()
         if abort:
             self.transport.abort()
         else:
             self.transport.close()
+
+    def stop_subscription(self) -> bool:
+        sub, self.subscription = self.subscription, None
+        if sub is None:
+            return False
+        self.server.counters["subscription_dropped"] += sub.dropped
+        self.log.info("control_unsubscribed", **sub.stats())
+        return sub.stop()
 
     def stop_telemetry(self) -> bool:
         task, self.telemetry = self.telemetry, None
@@ -207,6 +221,7 @@ class ControlServer:
             "internal_errors": 0,
             "refused_busy": 0,
             "dropped_slow": 0,
+            "subscription_dropped": 0,
         }
         self._clients: dict[int, _Client] = {}
         self._handlers: set[asyncio.Task[Any]] = set()
@@ -223,6 +238,8 @@ class ControlServer:
             "relatch": self._relatch,
             "telemetry": self._telemetry,
             "telemetry_stop": self._telemetry_stop,
+            "subscribe": self._subscribe,
+            "unsubscribe": self._unsubscribe,
         }
 
     # ------------------------------------------------------------ lifecycle
@@ -355,6 +372,9 @@ class ControlServer:
             "telemetry_streams": sum(
                 1 for cl in self._clients.values() if cl.telemetry and not cl.telemetry.done()
             ),
+            "subscriptions": sum(1 for cl in self._clients.values() if cl.subscription),
+            "subscription_dropped": c["subscription_dropped"]
+            + sum(cl.subscription.dropped for cl in self._clients.values() if cl.subscription),
         }
 
     # ------------------------------------------------------------ connections
@@ -510,6 +530,7 @@ class ControlServer:
                 "max_request_bytes": self.cfg.max_request_bytes,
                 "max_clients": self.cfg.max_clients,
                 "telemetry_hz": [TELEMETRY_MIN_HZ, TELEMETRY_MAX_HZ],
+                "subscribe_queue": [QUEUE_MIN, QUEUE_MAX],
             },
         }
 
@@ -585,7 +606,8 @@ class ControlServer:
         client.log.info("control_param_set", name=name, previous=previous, value=value)
         return {"name": name, "previous": previous, "value": value}
 
-    def _telemetry(self, client: _Client, req: dict[str, Any]) -> dict[str, Any]:
+    @staticmethod
+    def _rate_arg(req: dict[str, Any]) -> float:
         rate = req.get("rate_hz", TELEMETRY_DEFAULT_HZ)
         if (
             isinstance(rate, bool)
@@ -597,6 +619,10 @@ class ControlServer:
                 f"rate_hz: got {rate!r}, expected a number in "
                 f"[{TELEMETRY_MIN_HZ}, {TELEMETRY_MAX_HZ}] Hz",
             )
+        return float(rate)
+
+    def _telemetry(self, client: _Client, req: dict[str, Any]) -> dict[str, Any]:
+        rate = self._rate_arg(req)
         client.stop_telemetry()
         client.telemetry = asyncio.get_running_loop().create_task(
             self._stream(client, req.get("id"), float(rate)), name=f"telemetry-{client.number}"
@@ -606,32 +632,100 @@ class ControlServer:
     def _telemetry_stop(self, client: _Client, req: dict[str, Any]) -> dict[str, Any]:
         return {"stopped": client.stop_telemetry()}
 
-    async def _stream(self, client: _Client, req_id: Any, rate_hz: float) -> None:
-        """Snapshots at ``rate_hz`` on the injected clock, on absolute deadlines."""
+    def _subscribe(self, client: _Client, req: dict[str, Any]) -> dict[str, Any]:
+        rate = self._rate_arg(req)
+        queue = req.get("queue", QUEUE_DEFAULT)
+        if (
+            isinstance(queue, bool)
+            or not isinstance(queue, int)
+            or not (QUEUE_MIN <= queue <= QUEUE_MAX)
+        ):
+            raise RequestError(
+                "bad_args",
+                f"queue: got {queue!r}, expected an integer in [{QUEUE_MIN}, {QUEUE_MAX}]",
+            )
+        self._end_subscription(client)
+        budget = self.write_high_water // 4
+        # The transport pauses (and the writer waits) above the subscription's
+        # budget; the drop-the-client mark for replies stays where it was.
+        client.transport.set_write_buffer_limits(high=budget)
+        sub = Subscription(
+            req.get("id"), rate, queue, encode_line, client.transport, client.writer.drain, budget
+        )
+        client.subscription = sub
+        loop = asyncio.get_running_loop()
+        sub.tasks = [
+            loop.create_task(self._produce(client, sub), name=f"subscribe-{client.number}"),
+            loop.create_task(sub.writer(), name=f"subscribe-writer-{client.number}"),
+        ]
+        client.log.info("control_subscribed", rate_hz=rate, queue=queue)
+        return {"rate_hz": rate, "queue": queue}
+
+    def _end_subscription(self, client: _Client) -> bool:
+        sub = client.subscription
+        if sub is None:
+            return False
+        client.transport.set_write_buffer_limits(high=self.write_high_water)
+        return client.stop_subscription()
+
+    def _unsubscribe(self, client: _Client, req: dict[str, Any]) -> dict[str, Any]:
+        sub = client.subscription
+        stats = sub.stats() if sub is not None else None
+        return {"stopped": self._end_subscription(client), "subscription": stats}
+
+    async def _paced(self, rate_hz: float, alive: Callable[[], bool], emit: Any) -> None:
+        """Call ``await emit(k)`` at ``rate_hz`` on the injected clock, on absolute deadlines.
+
+        ``k`` is the index of the period; a stall past a deadline skips it (no
+        burst to catch up). Ends when ``alive()`` is false or ``emit`` returns False.
+        """
         # Let the request's own ok-reply go out first.
         await asyncio.sleep(0)
         period = 1.0 / rate_hz
         origin = self.clock.now()
         k = 0
-        while not client.closed:
-            try:
-                snap = self._snapshot()
-            except Exception as exc:
-                self.counters["internal_errors"] += 1
-                client.log.exception("control_telemetry_error")
-                await client.send(self._error_reply(req_id, "internal", f"internal error: {exc}"))
-                return
-            line = {
-                "v": PROTOCOL_VERSION,
-                "id": req_id,
-                "event": "telemetry",
-                "seq": k,
-                "result": snap,
-            }
-            if not await client.send(line):
+        while alive():
+            if not await emit(k):
                 return
             k += 1
             behind = self.clock.now() - (origin + k * period)
             if behind > 0:  # the loop stalled past a deadline: skip it, do not burst
                 k += math.floor(behind / period) + 1
             await self.clock.sleep_until(origin + k * period)
+
+    async def _stream(self, client: _Client, req_id: Any, rate_hz: float) -> None:
+        """Snapshots at ``rate_hz``, sent directly (a client that stops reading is dropped)."""
+
+        async def emit(k: int) -> bool:
+            try:
+                snap = self._snapshot()
+            except Exception as exc:
+                self.counters["internal_errors"] += 1
+                client.log.exception("control_telemetry_error")
+                await client.send(self._error_reply(req_id, "internal", f"internal error: {exc}"))
+                return False
+            line = {"v": PROTOCOL_VERSION, "id": req_id, "event": "telemetry", "seq": k}
+            return await client.send({**line, "result": snap})
+
+        await self._paced(rate_hz, lambda: not client.closed, emit)
+
+    async def _produce(self, client: _Client, sub: Subscription) -> None:
+        """Samples at the subscription's rate into its queue; never waits for the client."""
+        diff = EventDiff()
+
+        async def emit(k: int) -> bool:
+            try:
+                s = sample(self.daemon)
+            except Exception as exc:
+                self.counters["internal_errors"] += 1
+                client.log.exception("control_subscribe_error")
+                await client.send(
+                    self._error_reply(sub.req_id, "internal", f"internal error: {exc}")
+                )
+                return False
+            s["events"] = diff.events(s)
+            line = {"v": PROTOCOL_VERSION, "id": sub.req_id, "event": "sample", "seq": k}
+            sub.put({**line, "dropped": 0, "result": s})  # dropped: stamped when written
+            return True
+
+        await self._paced(sub.rate_hz, lambda: client.subscription is sub, emit)

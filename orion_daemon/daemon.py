@@ -32,6 +32,7 @@ from orion_daemon.records import (
     ArmFeedbackHalf,
     MasterArmHalf,
     MasterAux,
+    NavKind,
     NavSample,
     Record,
 )
@@ -103,6 +104,8 @@ class Daemon:
         self.feedback_q: list[float | None] = [None] * 6
         self.feedback_jaw: float | None = None
         self.arm_fault = 0
+        # Latest measured world->vehicle pose axes, for viewers (telemetry.sample).
+        self.nav_pose: list[float | None] = [None] * 6
         # What was last commanded (None until a position source exists).
         self.command_q: list[float] | None = None
         self.command_jaw: float | None = None
@@ -189,6 +192,9 @@ class Daemon:
         elif isinstance(rec, NavSample):
             self.last_input_t["nav"] = rec.t
             self.nav_samples += 1
+            if rec.kind is NavKind.POSE:
+                for axis, value in zip(rec.axes, rec.values, strict=True):
+                    self.nav_pose[axis] = value
             self.on_nav(rec)
 
     def on_nav(self, sample: NavSample) -> None:
