@@ -113,6 +113,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="engage compensation at this time, s (default: the scenario's switch)",
     )
     g.add_argument("--json", action="store_true", help="print the results as JSON")
+    lv = p.add_argument_group("real time, daemon and simulator in one process (no CAN needed)")
+    lv.add_argument(
+        "--live",
+        type=Path,
+        default=None,
+        metavar="SOCKET",
+        help="run the daemon too, on the virtual bus, serving its control socket at SOCKET "
+        "(for orionctl and orion-viz); --engage-at applies",
+    )
     r = p.add_argument_group("real time, on real buses")
     r.add_argument(
         "--channel-map",
@@ -344,6 +353,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.inprocess:
             return run_inprocess(cfg, scenario, plant, args)
+        if args.live is not None:
+            from orion_daemon.sim.live import run_live
+
+            return asyncio.run(
+                run_live(
+                    cfg, scenario, plant, args.live, duration_s=duration, seed=args.seed,
+                    engage_at_s=args.engage_at,
+                )
+            )  # fmt: skip
         return run_realtime(cfg, scenario, plant, args)
     except (ConfigError, UsageError) as exc:
         print(f"orion-sim: error: {exc}", file=sys.stderr)
