@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from orion_daemon.subscription import QUEUE_MAX
+from orion_daemon.control.protocol import QUEUE_MAX
 from tests.harness import Harness, load_test_config
 from tests.test_control import (
     Conn,

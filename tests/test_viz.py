@@ -30,8 +30,8 @@ import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.kinematics import arm_kinematics
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.kinematics import arm_kinematics
 from orion_daemon.viz.mcapread import read_mcap
 from tests import procs
 from tests.harness import load_test_config

@@ -18,11 +18,11 @@ from typing import Any
 
 import structlog
 
-from orion_daemon.clock import MonotonicClock
-from orion_daemon.config import Config
-from orion_daemon.control import ControlServer
-from orion_daemon.daemon import Daemon
-from orion_daemon.modes import Mode
+from orion_daemon.config.model import Config
+from orion_daemon.control.server import ControlServer
+from orion_daemon.core.modes import Mode
+from orion_daemon.runtime.clock import MonotonicClock
+from orion_daemon.runtime.daemon import Daemon
 from orion_daemon.sim.can_sim import CanSimulator, engage_time
 from orion_daemon.sim.cosim import unique_virtual_buses
 from orion_daemon.sim.plant import PlantParams

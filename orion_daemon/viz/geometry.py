@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.config import Config
-from orion_daemon.kinematics import ArmKinematics, arm_kinematics, load_arm_model
+from orion_daemon.config.model import Config
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.kinematics import ArmKinematics, arm_kinematics, load_arm_model
 
 POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 

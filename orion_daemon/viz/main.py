@@ -24,12 +24,12 @@ from typing import Any
 import structlog
 
 from orion_daemon import __version__
-from orion_daemon.errors import ConfigError
-from orion_daemon.logs import configure_logging
+from orion_daemon.core.errors import ConfigError
+from orion_daemon.runtime.logs import configure_logging
 
 DEFAULT_SOCKET = Path("/run/orion-daemon/control.sock")
 DEFAULT_CONFIG = Path("/etc/orion-daemon/orion7p.yaml")
-_REPO_CONFIG = Path(__file__).resolve().parents[2] / "hwconfig" / "orion7p.yaml"
+_PACKAGE_CONFIG = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.yaml"
 DEFAULT_LISTEN = "127.0.0.1:8765"
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_NO_DAEMON = 0, 1, 2, 3
 
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         help=f"hardware configuration for the arm model (default: {DEFAULT_CONFIG}, "
-        "else the repository's hwconfig/orion7p.yaml)",
+        "else the one shipped in the package)",
     )
     p.add_argument(
         "--listen",
@@ -119,7 +119,7 @@ async def run(args: argparse.Namespace, log: Any) -> int:
 
     import foxglove
 
-    from orion_daemon.config import load_config
+    from orion_daemon.config.load import load_config
     from orion_daemon.viz.geometry import ArmChain
     from orion_daemon.viz.publish import Publisher
 
@@ -166,7 +166,7 @@ async def run(args: argparse.Namespace, log: Any) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.config is None:
-        args.config = DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else _REPO_CONFIG
+        args.config = DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else _PACKAGE_CONFIG
     configure_logging(args.log_level)
     log = structlog.get_logger("orion.viz")
     if not 0.1 <= args.rate <= 50.0 or not 1 <= args.queue <= 256:

@@ -23,13 +23,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from orion_daemon.compensation import se3_to_pose6
-from orion_daemon.modes import status_names
+from orion_daemon.core.modes import status_names
+from orion_daemon.motion.compensation import se3_to_pose6
 
 if TYPE_CHECKING:
     import pinocchio as pin
 
-    from orion_daemon.daemon import Daemon
+    from orion_daemon.runtime.daemon import Daemon
 
 
 def _vec(xs: Sequence[float | None] | None, digits: int = 6) -> list[float] | None:

@@ -18,10 +18,6 @@ import collections
 from collections.abc import Callable
 from typing import Any
 
-#: Queue lengths a client may ask for, and the default.
-QUEUE_MIN = 1
-QUEUE_MAX = 256
-QUEUE_DEFAULT = 16
 #: Send-buffer bytes a subscription may fill before its writer waits for the
 #: client: a quarter of the connection's high-water mark, so that replies to the
 #: client's other requests still fit behind it.
