@@ -25,7 +25,8 @@ nothing unless ``--out`` is given), ``--json`` (one JSON object on stdout:
 ...}``), ``--tune-paper`` (grid search of the paper controller's μ/λ and
 speed gain over all Table I rows, objective: mean over rows of the 3-D RMS tip
 deviation; writes docs/results/paper_tuning.json and benchmarks with the
-result), ``--scenarios a,b``, ``--duration S``, ``--no-plots``.
+result), ``--scenarios a,b``, ``--duration S``, ``--no-plots``, ``--mcap DIR``
+(each run's ground truth as ``DIR/<scenario>_<controller>.mcap``, for Foxglove).
 Two worker processes (the target machine has two cores).
 """
 
@@ -96,6 +97,7 @@ class Job:
     duration_s: float | None
     tuning: PaperTuning
     record: bool
+    mcap_dir: Path | None = None
 
 
 def _quiet() -> None:
@@ -137,6 +139,12 @@ def run_job(job: Job) -> dict[str, Any]:
         cfg, scenario, controller=controller, duration_s=job.duration_s, daemon_factory=factory
     )
     dev = res.deviation()
+    if job.mcap_dir is not None:
+        from orion_daemon.sim.mcap_out import simlog_to_mcap
+
+        job.mcap_dir.mkdir(parents=True, exist_ok=True)
+        simlog_to_mcap(res.log, job.mcap_dir / f"{job.scenario}_{job.controller}.mcap",
+                       res.t_engage_s)  # fmt: skip
     out: dict[str, Any] = {
         "scenario": job.scenario,
         "controller": job.controller,
@@ -420,6 +428,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="results directory (default: docs/results)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--workers", type=int, default=WORKERS)
+    ap.add_argument(
+        "--mcap", type=Path, default=None, metavar="DIR",
+        help="also write each run's ground truth to DIR/<scenario>_<controller>.mcap",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     _quiet()
 
@@ -455,7 +467,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     record = out_dir is not None and not args.no_plots
     jobs = [
-        Job(n, c, duration, tuning, record and n in RECORDED)
+        Job(n, c, duration, tuning, record and n in RECORDED, args.mcap)
         for n in names
         for c in CONTROLLER_NAMES
         if CONTROLLERS.get(c, "missing") != "missing"

@@ -58,6 +58,14 @@ def add_subparser(subparsers: Any) -> None:
         metavar="S",
         help="stop after S seconds (default: on SIGINT/SIGTERM)",
     )
+    p.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write the recording to FILE as MCAP, raw frames and DBC-decoded signals "
+        "(opens in Foxglove)",
+    )
     p.set_defaults(func=run)
 
 
@@ -70,6 +78,8 @@ def _child_argv(args: argparse.Namespace) -> list[str]:
         argv += ["--channel-map", args.channel_map]
     if args.duration is not None:
         argv += ["--duration", repr(args.duration)]
+    if args.mcap is not None:
+        argv += ["--mcap", str(args.mcap)]
     return argv
 
 

@@ -14,7 +14,7 @@ import argparse
 import sys
 import traceback
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from orion_daemon import __version__
 
@@ -71,6 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="largest time difference of a matching frame pair (default: one command period)",
     )
+    p.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the run to FILE as MCAP: the log's input frames and the produced "
+        "command frames, raw and DBC-decoded (opens in Foxglove)",
+    )
     p.add_argument("--debug", action="store_true", help="show tracebacks and daemon logs")
     p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     return p
@@ -78,6 +86,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 class _Usage(Exception):
     pass
+
+
+def write_mcap(path: Path, cfg: Any, log: Any, produced: Any) -> int:
+    """The replayed run as MCAP: inputs under ``/can/<channel>``, produced frames under
+    ``/replay/<channel>`` (so recorded and replayed commands can be plotted together)."""
+    import dataclasses
+
+    from orion_daemon.can.mcap_log import CanMcap, McapJson
+    from orion_daemon.replay.log import US
+
+    out = McapJson(path)
+    try:
+        can_out = CanMcap(out, cfg.can.dbc)
+        frames = [(f.us, f, "") for f in log.inputs()]
+        frames += [(f.us, f, "replay/") for f in produced]
+        frames.sort(key=lambda x: x[0])
+        for us, f, prefix in frames:
+            channel = prefix + log.channel_of.get(f.bus, f.bus)
+            can_out.frame(dataclasses.replace(f.frame, t=us / US), channel)
+    finally:
+        out.close()
+    return len(frames)
 
 
 def run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
@@ -113,6 +143,9 @@ def run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.output is not None:
         n = write_frames(args.output, result.produced)
         p(f"wrote {n} frames to {args.output}")
+    if args.mcap is not None:
+        n = write_mcap(args.mcap, cfg, log, result.produced)
+        p(f"wrote {n} frames, raw and decoded, to {args.mcap}")
     if not args.compare:
         return EXIT_OK
     codec = Codec.from_config(cfg)

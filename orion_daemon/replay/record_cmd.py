@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel-map", default=None)
     p.add_argument("-o", "--output", type=Path, required=True)
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--mcap", type=Path, default=None)
     return p
 
 
@@ -107,6 +108,15 @@ def run(
         f"recorded {summary.frames} frames ({per_bus}) in {summary.seconds:.1f} s "
         f"to {summary.path}{errors}"
     )
+    if args.mcap is not None:
+        from orion_daemon.can.logfile import read_log
+        from orion_daemon.can.mcap_log import log_to_mcap
+
+        # From the finished candump log: the recording path itself stays as it
+        # was (and as fast), and the MCAP holds exactly what the log holds.
+        counts = log_to_mcap(read_log(args.output), cfg.can.dbc, args.mcap)
+        raw = sum(n for t, n in counts.items() if t.endswith("/frames"))
+        say(f"wrote {raw} frames, raw and decoded ({len(counts)} topics), to {args.mcap}")
     return EXIT_OK
 
 
