@@ -19,6 +19,7 @@ from orion_daemon.core.records import (
     ArmFeedbackHalf,
     CommandAux,
     CommandHalf,
+    MarginRecord,
     MasterArmHalf,
     MasterAux,
     NavSample,
@@ -85,6 +86,8 @@ def _flatten(rec: object) -> list[float]:
             return list(v)
         case StatusRecord() as s:
             return [s.mode, s.faults, s.age_master, s.age_feedback, s.age_nav, s.rejects]
+        case MarginRecord() as m:
+            return [*m.margin_m, *m.correction_m, float(m.closest)]
     raise AssertionError(rec)
 
 

@@ -19,7 +19,15 @@ from orion_daemon.can.crc import crc8
 from orion_daemon.config.model import Config, OperatorConfig
 from orion_daemon.replay import record_cmd
 from orion_daemon.replay.compare import compare
-from orion_daemon.replay.log import FIXTURE_EPOCH, US, LogFrame, ReplayLog, load_log, resolve_origin
+from orion_daemon.replay.log import (
+    FIXTURE_EPOCH,
+    STATUS_ROLES,
+    US,
+    LogFrame,
+    ReplayLog,
+    load_log,
+    resolve_origin,
+)
 from orion_daemon.replay.main import main as replay_main
 from orion_daemon.replay.replay import ReplayResult, replay
 from orion_daemon.sim.fixture import record_cosim
@@ -50,7 +58,7 @@ def run_replay(*argv: str) -> tuple[int, str, str]:
 
 def mode_of(codec: Codec, f: LogFrame) -> int:
     raw = codec.by_id[f.frame.frame_id].message.decode(f.frame.data, decode_choices=False)
-    return int(raw["Mode"])
+    return int(raw.get("Mode", -1))  # -1: a frame without a mode (COMP_MARGIN)
 
 
 # ---------------------------------------------------------------- the fixture
@@ -154,7 +162,8 @@ def test_tolerance_counts_quantisation_steps(
 ) -> None:
     log, origin, res = fixture_replay
     recorded = log.outputs(codec=codec)
-    produced = [f for f in res.produced if f.frame.frame_id != codec.frame_id("status")]
+    status_ids = {codec.frame_id(role) for role in STATUS_ROLES}
+    produced = [f for f in res.produced if f.frame.frame_id not in status_ids]
     # One recorded ARM_CMD_B one step off (CRC recomputed, so the frame is valid).
     i = [k for k, f in enumerate(recorded) if f.frame.frame_id == 0x101][300]
     data = bytearray(recorded[i].frame.data)

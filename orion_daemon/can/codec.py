@@ -36,6 +36,7 @@ from orion_daemon.core.records import (
     ArmFeedbackHalf,
     CommandAux,
     CommandHalf,
+    MarginRecord,
     MasterArmHalf,
     MasterAux,
     NavKind,
@@ -90,6 +91,7 @@ ROLE_SIGNALS: dict[str, tuple[str, ...]] = {
     "nav_attitude": ("Roll", "Pitch", "Yaw"),
     "nav_velocity": ("VelX", "VelY", "VelZ"),
     "status": ("Mode", "Faults", "AgeMaster", "AgeFeedback", "AgeNav", "Rejects"),
+    "status_margin": ("MarginX", "MarginY", "MarginZ", "CorrX", "CorrY", "CorrZ", "Closest"),
 }
 _FIRST_JOINT = {"a": 0, "b": 3}
 
@@ -411,6 +413,8 @@ def _make_record(role: str, v: list[float], counter: int, t: float) -> Record:
         return NavSample(t, NavKind.VELOCITY, (0, 1, 2), (v[0], v[1], v[2]))
     if role == "status":
         return StatusRecord(t, int(v[0]), int(v[1]), v[2], v[3], v[4], int(v[5]), counter)
+    if role == "status_margin":
+        return MarginRecord(t, (v[0], v[1], v[2]), (v[3], v[4], v[5]), int(v[6]), counter)
     raise KeyError(role)  # unreachable: roles are checked at load
 
 

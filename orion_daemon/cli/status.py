@@ -75,7 +75,23 @@ def _predictor_rows(snap: Mapping[str, Any]) -> list[str]:
         _row("predictor", head),
         _row("residual rms", residual),
         _row("saturated", _yes(saturated)),
+        _row("margin", _margin_text(snap.get("margin"))),
     ]
+
+
+def _margin_text(margin: Any) -> str:
+    """The workspace margin (COMP_MARGIN): the nearer wall per vehicle axis, mm and deg."""
+    if not isinstance(margin, Mapping):
+        return "-"
+    mm: Mapping[str, Any] = margin.get("margin_mm") or {}
+    deg: Mapping[str, Any] = margin.get("margin_deg") or {}
+    corr = margin.get("correction_mm") or []
+    parts = [f"{a} {_num(mm.get(a), '.0f')} mm" for a in ("x", "y", "z")]
+    parts += [f"{a} {_num(deg.get(a), '.1f')}°" for a in ("roll", "pitch", "yaw")]
+    text = "  ".join(parts) + f"  closest {margin.get('closest', '-')}"
+    if isinstance(corr, list) and len(corr) == 3:
+        text += "  correction " + " ".join(f"{_num(v, '+.0f')}" for v in corr) + " mm"
+    return text
 
 
 def render_status(snap: Mapping[str, Any]) -> list[str]:

@@ -71,6 +71,7 @@ class FrameNames:
     nav_attitude: str = "NAV_ATTITUDE"
     nav_velocity: str = "NAV_VELOCITY"
     status: str = "DAEMON_STATUS"
+    status_margin: str = "COMP_MARGIN"
 
     def roles(self) -> dict[str, str]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}

@@ -120,6 +120,23 @@ class StatusRecord:
     counter: int
 
 
+@dataclass(frozen=True, slots=True)
+class MarginRecord:
+    """A received COMP_MARGIN: the arm's workspace margin for station keeping.
+
+    ``margin_m``: how far the vehicle may still move along its x, y, z (the
+    nearer wall of each); ``correction_m``: the vehicle translation (vehicle
+    frame) that would re-centre the arm; ``closest``: axis*2 + (1 if negative),
+    15 = no margin (not holding).
+    """
+
+    t: float
+    margin_m: tuple[float, float, float]
+    correction_m: tuple[float, float, float]
+    closest: int
+    counter: int
+
+
 Record = (
     MasterArmHalf
     | MasterAux
@@ -129,4 +146,5 @@ Record = (
     | CommandHalf
     | CommandAux
     | StatusRecord
+    | MarginRecord
 )

@@ -14,6 +14,9 @@ from orion_daemon.core.records import StatusRecord
 #: Daemon output roles (everything else in a log is replayed as input).
 COMMAND_ROLES = ("command_a", "command_b", "command_aux")
 STATUS_ROLE = "status"
+#: The daemon's status-rate outputs: the heartbeat and the workspace margin. Both
+#: are replayed and compared only with --with-status.
+STATUS_ROLES = (STATUS_ROLE, "status_margin")
 #: A recorded time this close to a periodic tick is taken to be that tick.
 SNAP_S = 1.5e-6
 #: The epoch :func:`record_cosim` puts virtual time 0 (the daemon's start) at.
@@ -57,8 +60,8 @@ class ReplayLog:
     def outputs(self, *, with_status: bool = False, codec: Codec | None = None) -> list[LogFrame]:
         if with_status or codec is None:
             return [f for f in self.frames if f.output]
-        status_id = codec.frame_id(STATUS_ROLE)
-        return [f for f in self.frames if f.output and f.frame.frame_id != status_id]
+        status_ids = {codec.frame_id(role) for role in STATUS_ROLES}
+        return [f for f in self.frames if f.output and f.frame.frame_id not in status_ids]
 
 
 def resolve_origin(log: ReplayLog, cfg: Config, spec: str = "auto") -> tuple[int, str]:
@@ -121,7 +124,8 @@ def output_ids(cfg: Config, codec: Codec) -> dict[str, frozenset[int]]:
     out: dict[str, set[int]] = {}
     for role in COMMAND_ROLES:
         out.setdefault(cfg.can.command.bus, set()).add(codec.frame_id(role))
-    out.setdefault(cfg.can.status.bus, set()).add(codec.frame_id(STATUS_ROLE))
+    for role in STATUS_ROLES:
+        out.setdefault(cfg.can.status.bus, set()).add(codec.frame_id(role))
     return {bus: frozenset(ids) for bus, ids in out.items()}
 
 

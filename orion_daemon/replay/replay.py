@@ -56,7 +56,7 @@ from orion_daemon.core.modes import INITIAL_MODE, Mode
 from orion_daemon.core.records import CommandAux, CommandHalf, MasterAux, StatusRecord
 from orion_daemon.replay.log import (
     SNAP_S,
-    STATUS_ROLE,
+    STATUS_ROLES,
     US,
     LogFrame,
     ReplayError,
@@ -259,7 +259,7 @@ async def replay_async(
         )
     codec = Codec.from_config(cfg)
     snap = _Snapper(cfg, codec)
-    status_id = codec.frame_id(STATUS_ROLE)
+    status_ids = {codec.frame_id(role) for role in STATUS_ROLES}
     buses = virtual_buses(cfg, f"replay{os.getpid()}-{next(_replay_ids)}")
     clock = VirtualClock()
     quiet = daemon_log if daemon_log is not None else structlog.get_logger("orion.replay")
@@ -270,7 +270,7 @@ async def replay_async(
     def collect(bus: str, frame: RawFrame) -> None:
         if not collecting:
             return
-        if frame.frame_id == status_id and not with_status:
+        if frame.frame_id in status_ids and not with_status:
             return
         t_rel = clock.now()
         us = origin + round(t_rel * US)

@@ -34,6 +34,7 @@ from orion_daemon.core.records import (
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.controller import Controller
 from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.motion.margin import NO_AXIS, IncrementalMargin, Margin
 from orion_daemon.motion.trajectory import TrajectoryStep
 from orion_daemon.runtime.clock import Clock
 from orion_daemon.runtime.notify import SystemdNotifier, WatchdogGate
@@ -45,7 +46,11 @@ INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "feedback": ("feedback_a", "feedback_b", "feedback_aux"),
     "nav": ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity"),
 }
-AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
+AGE_SATURATION_S = 2.55
+#: Margin walk steps per status tick: each is two Jacobians, a few FKs and 6×6
+#: solves; the twelve walks take some 10-30 steps each, so a complete margin is
+#: rebuilt every few seconds at the 10 Hz status rate (the vehicle's drift is slow).
+MARGIN_STEPS_PER_TICK = 6  # what the heartbeat's 8-bit age field can carry
 
 
 class _Shutdown(Exception):
@@ -112,6 +117,7 @@ class Daemon:
         self.command_jaw: float | None = None
         self._tx_counter: dict[str, int] = {"command_a": 0, "command_b": 0, "command_aux": 0}
         self._status_counter = 0
+        self._margin_counter = 0
         # Counters and per-beat condition bits.
         self.clamp_count = [0] * 6
         self.commands_sent = 0
@@ -127,6 +133,11 @@ class Daemon:
         self.nav_samples = 0
         self.started = False
         self.kin = arm_kinematics(cfg)
+        # Workspace margin for station keeping (motion.margin), built a few walk
+        # steps per status tick so the tick stays short (see MARGIN_STEPS_PER_TICK).
+        self._margin = IncrementalMargin(
+            self.kin, pose6_to_se3((*cfg.arm.mount.xyz, *cfg.arm.mount.rpy))
+        )
         mount = cfg.arm.mount
         self.controller = Controller(
             self.kin,
@@ -367,10 +378,32 @@ class Daemon:
         )
         self._status_counter = (self._status_counter + 1) % 16
         self.edge.send(self.cfg.can.status.bus, frame_id, payload)
+        self._margin_tick()
         self._rejects_at_last_beat = rejects
         self._trajectory_errors_at_beat = self.controller.trajectory_errors
         self._bus_errors_at_beat = self.edge.stats.bus_errors
         self._beat_bits = Status(0)
+
+    @property
+    def margin(self) -> Margin | None:
+        """The latest complete workspace margin (None when not holding the tool)."""
+        return self._margin.margin
+
+    def _margin_tick(self) -> None:
+        """Refresh one axis of the workspace margin and send COMP_MARGIN."""
+        if self.controller.engaged and self.command_q is not None:
+            self._margin.advance(self.command_q, MARGIN_STEPS_PER_TICK)
+        elif self._margin.margin is not None or self._margin._walk is not None:
+            self._margin.reset()
+        m = self.margin
+        values = (
+            [0.0] * 6 + [float(NO_AXIS)]
+            if m is None
+            else [*m.per_axis()[:3], *m.correction_m(), float(m.closest_code())]
+        )
+        frame_id, payload = self.codec.encode("status_margin", values, self._margin_counter)
+        self._margin_counter = (self._margin_counter + 1) % 16
+        self.edge.send(self.cfg.can.status.bus, frame_id, payload)
 
     def _age_field(self, stream: str, now: float) -> float:
         a = self.age(stream, now)
@@ -400,6 +433,7 @@ class Daemon:
             "command_q": None if self.command_q is None else [round(q, 5) for q in self.command_q],
             "saturated": Status.COMP_SATURATED.name in status_names(int(bits)),
             "returning_to_master": self.returning,
+            "margin": None if self.margin is None else self.margin.as_dict(),
             "predictor": self.controller.snapshot(now),
             "watchdog_pings": self.watchdog.pings,
             **{name: source() for name, source in self.snapshot_sources.items()},

@@ -61,7 +61,7 @@ def sample(daemon: Daemon) -> dict[str, Any]:
     pred = ctl.prediction
     target = ctl.target
     mount = daemon.cfg.arm.mount
-    margin = getattr(daemon, "margin", None)
+    margin = daemon.margin
     return {
         "t": round(now, 6),
         "mode": daemon.mode.name.lower(),

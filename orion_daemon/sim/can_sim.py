@@ -53,7 +53,7 @@ from orion_daemon.can.codec import Codec, CounterCheck
 from orion_daemon.can.edge import CanEdge
 from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.core.errors import ConfigError
-from orion_daemon.core.records import CommandAux, CommandHalf, Record, StatusRecord
+from orion_daemon.core.records import CommandAux, CommandHalf, MarginRecord, Record, StatusRecord
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.kinematics import arm_kinematics
 from orion_daemon.runtime.clock import Clock
@@ -369,6 +369,7 @@ class SimCounters:
     command_halves_applied: int = 0
     command_aux_applied: int = 0
     status_received: int = 0
+    margin_received: int = 0
     watchdog_holds: int = 0  # times the plant's command watchdog started holding
     nav_fixes_sent: int = 0
     dvl_sent: int = 0
@@ -430,9 +431,10 @@ class CanSimulator:
         status_s = 1.0 / cfg.tasks.status_hz
         resync = {self.codec.frame_id(r): plant_params.command_timeout_s for r in COMMAND_ROLES}
         resync[self.codec.frame_id("status")] = 3.0 * status_s
+        resync[self.codec.frame_id("status_margin")] = 3.0 * status_s
         listen: dict[str, list[str]] = {}
         listen.setdefault(cfg.can.command.bus, []).extend(COMMAND_ROLES)
-        listen.setdefault(cfg.can.status.bus, []).append("status")
+        listen.setdefault(cfg.can.status.bus, []).extend(("status", "status_margin"))
         self.edge = CanEdge(
             buses if buses is not None else cfg.can.buses,
             self.codec,
@@ -454,6 +456,7 @@ class CanSimulator:
         self._cmd_mode = NO_COMMAND
         self._was_holding = self.plant.timed_out
         self.last_status: StatusRecord | None = None
+        self.last_margin: MarginRecord | None = None
         self.counters = SimCounters()
         self._t0: float | None = None
         self._t_synced = 0.0
@@ -513,6 +516,9 @@ class CanSimulator:
         elif isinstance(rec, StatusRecord):
             self.last_status = rec
             self.counters.status_received += 1
+        elif isinstance(rec, MarginRecord):
+            self.last_margin = rec
+            self.counters.margin_received += 1
 
     # ------------------------------------------------------------ send
     def _send(self, role: str, values: Sequence[float]) -> None:
@@ -643,6 +649,14 @@ class CanSimulator:
             "command_halves_applied": c.command_halves_applied,
             "command_aux_applied": c.command_aux_applied,
             "status_received": c.status_received,
+            "margin_received": c.margin_received,
+            "margin_last": None
+            if self.last_margin is None
+            else {
+                "margin_m": list(self.last_margin.margin_m),
+                "correction_m": list(self.last_margin.correction_m),
+                "closest": self.last_margin.closest,
+            },
             "watchdog_holds": c.watchdog_holds,
             "nav_fixes_sent": c.nav_fixes_sent,
             "nav_fixes_dropped": self.nav.dropped,
