@@ -126,4 +126,4 @@ def test_daemon_sends_comp_margin_while_compensating() -> None:
         assert got == pytest.approx(min(margin["margin_mm"][axis] / 1000.0, 1.02), abs=0.0021)
     line = next(x for x in render_status(res.daemon_snapshot) if x.startswith("margin"))
     assert "closest " + margin["closest"] in line
-    assert f"x {margin['margin_mm']['x']:.0f} mm" in line
+    assert f"x/y/z {margin['margin_mm']['x']:.0f}/" in line

@@ -150,6 +150,12 @@ SNAPSHOT: dict[str, Any] = {
     "clamped": {"azimuth": 0, "shoulder": 3, "elbow": 0, "roll": 0, "pitch": 0, "wrist": 12},
     "command_q": [0.1, -0.25, 1.0, 0.0, 0.5, -3.14159],
     "saturated": True,
+    "margin": {
+        "margin_mm": {"x": 399.4, "y": 645.2, "z": 12.0},
+        "margin_deg": {"roll": 60.0, "pitch": 26.14, "yaw": 18.99},
+        "closest": "-z",
+        "correction_mm": [-96.3, 52.8, 196.6],
+    },
     "predictor": {
         "name": "kalman",
         "ready": True,
@@ -193,6 +199,7 @@ inputs           age s  state
 predictor     kalman  ready yes  engaged yes  blend 0.75
 residual rms  x 0.0123  y 0.0040  z -  roll 0.0010  pitch 0.0025  yaw 0.0100
 saturated     yes
+margin        x/y/z 399/645/12 mm  roll/pitch/yaw 60.0/26.1/19.0°  closest -z  corr -96/+53/+197 mm
 clamped       azimuth 0  shoulder 3  elbow 0  roll 0  pitch 0  wrist 12
 command q     +0.1000 -0.2500 +1.0000 +0.0000 +0.5000 -3.1416
 frames        received 120  accepted 117  sent 300  tx errors 0  bus errors 1
@@ -251,6 +258,7 @@ async def test_status_against_the_daemon(channel_prefix: str, sock_path: Path) -
             "  nav                -  stale",
             "residual rms  x -  y -  z -  roll -  pitch -  yaw -",
             "saturated     no",
+            "margin        -",
             "clamped       azimuth 0  shoulder 0  elbow 0  roll 0  pitch 0  wrist 0",
             "command q     +0.1000 +0.8000 -0.9000 +0.0000 +0.4000 +0.0000",
             "rejected      none",

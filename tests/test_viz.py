@@ -127,14 +127,26 @@ def _message_class(channel: dict[str, Any]) -> Any:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
 
 
-async def _foxglove_client(port: int) -> dict[str, Any]:
-    """Subscribe to every channel; collect until a compensated sample has a full /tf."""
+async def _request_hold(sock: Path) -> dict[str, Any]:
+    """Ask the daemon for hold over its control socket (as orionctl mode hold)."""
+    reader, writer = await asyncio.open_unix_connection(str(sock))
+    writer.write(b'{"v": 1, "id": 1, "cmd": "mode", "mode": "hold"}\n')
+    await writer.drain()
+    reply: dict[str, Any] = json.loads(await asyncio.wait_for(reader.readline(), 10))
+    writer.close()
+    return reply
+
+
+async def _foxglove_client(port: int, sock: Path) -> dict[str, Any]:
+    """Subscribe to every channel; once data flows, put the daemon in hold; collect until
+    the mode change is in /log and a hold sample has a full /tf."""
     uri = f"ws://127.0.0.1:{port}"
     got: dict[str, Any] = {"server_info": None, "channels": {}, "by_time": {}, "logs": []}
     async with websockets.connect(uri, subprotocols=["foxglove.sdk.v1"]) as ws:  # type: ignore[list-item]
         assert ws.subprotocol == "foxglove.sdk.v1"
         decoders: dict[int, tuple[str, Any]] = {}
-        for _ in range(2000):
+        asked = False
+        for _ in range(4000):
             raw = await asyncio.wait_for(ws.recv(), 20)
             if isinstance(raw, str):
                 msg = json.loads(raw)
@@ -164,8 +176,12 @@ async def _foxglove_client(port: int) -> dict[str, Any]:
             got["by_time"].setdefault(log_time, {})[topic] = message
             sample = got["by_time"][log_time]
             state = sample.get("/orion/state")
-            ready = state is not None and "/tf" in sample and state["mode"] == "compensated"
-            if ready and state["tip_deviation_mm"] is not None and got["logs"]:
+            if not asked and state is not None and state["mode"] == "compensated":
+                got["hold_reply"] = await _request_hold(sock)
+                asked = True
+            seen_hold = any("compensated -> hold" in m.message for m in got["logs"])
+            ready = state is not None and "/tf" in sample and state["mode"] == "hold"
+            if ready and seen_hold and state["tip_deviation_mm"] is not None:
                 got["final"] = sample
                 return got
     raise AssertionError("no compensated sample with transforms arrived")
@@ -177,7 +193,7 @@ def test_foxglove_websocket_serves_the_arm_in_the_world(live_socket: Path) -> No
         listening = procs.read_until(viz, "viz_listening")[-1]
         assert listening["host"] == "127.0.0.1"
         port = int(listening["port"])  # type: ignore[call-overload]
-        got = asyncio.run(_foxglove_client(port))
+        got = asyncio.run(_foxglove_client(port, live_socket))
     finally:
         procs.close(viz)
     assert got["server_info"]["name"] == "orion-viz"
@@ -190,14 +206,15 @@ def test_foxglove_websocket_serves_the_arm_in_the_world(live_socket: Path) -> No
     assert {"vehicle", "vehicle_predicted", "arm_base", "held", "target"} <= set(tfs)
     assert tfs["arm_base"][0] == "vehicle"
     _check_frames(tfs, state)
-    # The held point is the tip when compensation engaged; the tip stays near it.
+    assert got["hold_reply"]["ok"] is True
+    # Holding: the held point is the tool pose when hold engaged; the tip stays near it.
     held = _resolve(tfs, "held").translation
     tip = _resolve(tfs, "fb/tool_link").translation
     dev = state["tip_deviation_mm"]
     assert np.allclose((tip - held) * 1000.0, [dev["x"], dev["y"], dev["z"]], atol=1.0)
     assert dev["norm"] < 50.0
-    messages = [m.message for m in got["logs"]]
-    assert any("bypass -> compensated" in m or "subscribed in mode" in m for m in messages)
+    hold = next(m for m in got["logs"] if "compensated -> hold" in m.message)
+    assert (hold.name, hold.level) == ("orion-daemon", 2)  # foxglove.LogLevel INFO
 
 
 def test_mcap_recording_reads_back(live_socket: Path, tmp_path: Path) -> None:

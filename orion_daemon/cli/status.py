@@ -86,11 +86,11 @@ def _margin_text(margin: Any) -> str:
     mm: Mapping[str, Any] = margin.get("margin_mm") or {}
     deg: Mapping[str, Any] = margin.get("margin_deg") or {}
     corr = margin.get("correction_mm") or []
-    parts = [f"{a} {_num(mm.get(a), '.0f')} mm" for a in ("x", "y", "z")]
-    parts += [f"{a} {_num(deg.get(a), '.1f')}°" for a in ("roll", "pitch", "yaw")]
-    text = "  ".join(parts) + f"  closest {margin.get('closest', '-')}"
+    trans = "/".join(_num(mm.get(a), ".0f") for a in ("x", "y", "z"))
+    rot = "/".join(_num(deg.get(a), ".1f") for a in ("roll", "pitch", "yaw"))
+    text = f"x/y/z {trans} mm  roll/pitch/yaw {rot}°  closest {margin.get('closest', '-')}"
     if isinstance(corr, list) and len(corr) == 3:
-        text += "  correction " + " ".join(f"{_num(v, '+.0f')}" for v in corr) + " mm"
+        text += "  corr " + "/".join(_num(v, "+.0f") for v in corr) + " mm"
     return text
 
 
