@@ -127,10 +127,10 @@ def _message_class(channel: dict[str, Any]) -> Any:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
 
 
-async def _request_hold(sock: Path) -> dict[str, Any]:
-    """Ask the daemon for hold over its control socket (as orionctl mode hold)."""
+async def _request(sock: Path, mode: str) -> dict[str, Any]:
+    """Ask the daemon for a mode over its control socket (as orionctl mode MODE)."""
     reader, writer = await asyncio.open_unix_connection(str(sock))
-    writer.write(b'{"v": 1, "id": 1, "cmd": "mode", "mode": "hold"}\n')
+    writer.write(json.dumps({"v": 1, "id": 1, "cmd": "mode", "mode": mode}).encode() + b"\n")
     await writer.drain()
     reply: dict[str, Any] = json.loads(await asyncio.wait_for(reader.readline(), 10))
     writer.close()
@@ -176,15 +176,26 @@ async def _foxglove_client(port: int, sock: Path) -> dict[str, Any]:
             got["by_time"].setdefault(log_time, {})[topic] = message
             sample = got["by_time"][log_time]
             state = sample.get("/orion/state")
+            if state is not None and state["mode"] == "bypass" and "/tf" in sample:
+                # the scripted engagement may have been refused (predictor not yet
+                # ready on a loaded machine): ask again, as an operator would
+                got["engage_reply"] = await _request(sock, "compensated")
             if not asked and state is not None and state["mode"] == "compensated":
-                got["hold_reply"] = await _request_hold(sock)
+                got["hold_reply"] = await _request(sock, "hold")
                 asked = True
             seen_hold = any("compensated -> hold" in m.message for m in got["logs"])
             ready = state is not None and "/tf" in sample and state["mode"] == "hold"
             if ready and seen_hold and state["tip_deviation_mm"] is not None:
                 got["final"] = sample
                 return got
-    raise AssertionError("no compensated sample with transforms arrived")
+    last = next((v["/orion/state"] for v in reversed(got["by_time"].values())
+                 if "/orion/state" in v), None)  # fmt: skip
+    raise AssertionError(
+        f"no hold sample with transforms arrived; hold request: {got.get('hold_reply')}, "
+        f"engage request: {got.get('engage_reply')}, "
+        f"last state: {last and (last['mode'], last['faults'], last['tip_deviation_mm'])}, "
+        f"logs: {[m.message for m in got['logs']][-10:]}"
+    )
 
 
 def test_foxglove_websocket_serves_the_arm_in_the_world(live_socket: Path) -> None:
