@@ -176,9 +176,16 @@ async def _foxglove_client(port: int, sock: Path) -> dict[str, Any]:
             got["by_time"].setdefault(log_time, {})[topic] = message
             sample = got["by_time"][log_time]
             state = sample.get("/orion/state")
-            if state is not None and state["mode"] == "bypass" and "/tf" in sample:
+            if (
+                not asked
+                and "engage_reply" not in got
+                and state is not None
+                and state["mode"] == "bypass"
+                and "/tf" in sample
+            ):
                 # the scripted engagement may have been refused (predictor not yet
-                # ready on a loaded machine): ask again, as an operator would
+                # ready on a loaded machine): ask once more, as an operator would; never
+                # after the hold request (a late bypass sample must not undo the hold)
                 got["engage_reply"] = await _request(sock, "compensated")
             if not asked and state is not None and state["mode"] == "compensated":
                 got["hold_reply"] = await _request(sock, "hold")
