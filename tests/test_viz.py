@@ -178,14 +178,14 @@ async def _foxglove_client(port: int, sock: Path) -> dict[str, Any]:
             state = sample.get("/orion/state")
             if (
                 not asked
-                and "engage_reply" not in got
+                and not got.get("engage_reply", {}).get("ok", False)
                 and state is not None
                 and state["mode"] == "bypass"
                 and "/tf" in sample
             ):
                 # the scripted engagement may have been refused (predictor not yet
-                # ready on a loaded machine): ask once more, as an operator would; never
-                # after the hold request (a late bypass sample must not undo the hold)
+                # ready on a loaded machine): ask again until accepted, as an operator
+                # would; never after that (a late bypass sample must not undo the hold)
                 got["engage_reply"] = await _request(sock, "compensated")
             if not asked and state is not None and state["mode"] == "compensated":
                 got["hold_reply"] = await _request(sock, "hold")
