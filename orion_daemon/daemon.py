@@ -35,7 +35,7 @@ from orion_daemon.records import (
     NavSample,
     Record,
 )
-from orion_daemon.timing import TaskTiming, run_periodic
+from orion_daemon.timing import GcPauses, TaskTiming, run_periodic
 from orion_daemon.trajectory import TrajectoryStep
 
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
@@ -120,6 +120,7 @@ class Daemon:
             "command": TaskTiming("command", 1.0 / cfg.tasks.command_hz),
             "status": TaskTiming("status", 1.0 / cfg.tasks.status_hz),
         }
+        self.gc_pauses = GcPauses()
         self.nav_samples = 0
         self.started = False
         self.kin = arm_kinematics(cfg)
@@ -397,6 +398,7 @@ class Daemon:
             "watchdog_pings": self.watchdog.pings,
             **{name: source() for name, source in self.snapshot_sources.items()},
             "tasks": {name: t.summary() for name, t in self.timing.items()},
+            "gc": self.gc_pauses.summary(),
         }
 
     # ------------------------------------------------------------ modes
@@ -595,6 +597,7 @@ class Daemon:
         if receive:
             self.edge.start(asyncio.get_running_loop())
         self.started = True
+        self.gc_pauses.install()
         # Config valid (we were built from it), every bus open and receiving.
         self.notifier.ready(f"mode {self.mode.name.lower()}")
         self.log.info(
@@ -612,6 +615,7 @@ class Daemon:
         except* _Shutdown:
             pass
         finally:
+            self.gc_pauses.remove()
             self.shutdown()
 
     async def _wait_stop(self, stop: asyncio.Event) -> None:

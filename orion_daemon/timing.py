@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -81,6 +82,42 @@ class TaskTiming:
             "period": self.period.summary_us(),
             "lateness": self.lateness.summary_us(),
             "compute": self.compute.summary_us(),
+        }
+
+
+class GcPauses:
+    """Every cyclic-GC pause of this process, timed with ``gc.callbacks``.
+
+    The collector runs on whichever thread allocates when a threshold trips, so
+    on the loop thread a pause delays whatever tick is running: its length is a
+    direct bound on the jitter it adds to the control path (``status``'s ``gc``).
+    """
+
+    def __init__(self) -> None:
+        self.pause = Histogram()
+        self.collections = [0, 0, 0]
+        self._t0 = 0.0
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        self.pause.add(time.perf_counter() - self._t0)
+        self.collections[info.get("generation", 0)] += 1
+
+    def install(self) -> None:
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def remove(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "collections": list(self.collections),
+            "frozen": gc.get_freeze_count(),
+            "pause": self.pause.summary_us(),
         }
 
 
