@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import selectors
 import time
 from collections.abc import Callable
 from typing import Protocol
@@ -39,6 +40,20 @@ class MonotonicClock:
             await asyncio.sleep(delay)
         else:
             await asyncio.sleep(0)
+
+
+def precise_event_loop() -> asyncio.AbstractEventLoop:
+    """An asyncio loop whose timers wake at their deadline, not up to 1 ms after.
+
+    The default loop waits in ``epoll_wait``, whose timeout is whole
+    milliseconds: asyncio (and CPython again) round every timer's remaining
+    time *up*, so a periodic task wakes 0-1 ms late plus scheduling, a
+    sawtooth against its period. ``select()`` takes microseconds. The daemon
+    watches a handful of descriptors (its CAN sockets, the control socket and
+    its clients), far below ``FD_SETSIZE``, where ``select`` costs the same
+    as ``epoll``.
+    """
+    return asyncio.SelectorEventLoop(selectors.SelectSelector())
 
 
 class VirtualClock:

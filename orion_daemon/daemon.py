@@ -68,8 +68,10 @@ class Daemon:
         buses: Mapping[str, BusConfig] | None = None,
         log: Any = None,
         notifier: SystemdNotifier | None = None,
+        stagger: bool = False,
     ) -> None:
         self.cfg = cfg
+        self.stagger = stagger
         self.clock = clock
         self.log = log or structlog.get_logger("orion.daemon")
         self.codec = Codec.from_config(cfg)
@@ -521,6 +523,20 @@ class Daemon:
             "status": self.status_tick,
         }
 
+    def phases(self) -> dict[str, float]:
+        """Offset of each task's deadlines from the shared origin, seconds.
+
+        Staggered (the real daemon): within each command period the command
+        task falls due first, then the predictor (0.1 of the period later), the
+        compensation (0.2: it reads the fresh prediction) and the status beat
+        (0.5), so a command tick never queues behind the IK solve. Unstaggered
+        (virtual time, where a tick takes no time, and replay, which counts
+        ``k·period`` from the origin) every task falls due at ``k·period``.
+        """
+        frac = {"command": 0.0, "predictor": 0.1, "compensation": 0.2, "status": 0.5}
+        period = 1.0 / self.cfg.tasks.command_hz
+        return {name: (frac[name] * period if self.stagger else 0.0) for name in frac}
+
     def _register_params(self) -> None:
         ctl = self.controller
         reg = self._params
@@ -606,9 +622,14 @@ class Daemon:
             buses={n: f"{b.interface}:{b.channel}" for n, b in self.edge.bus_configs.items()},
         )
         try:
+            origin = self.clock.now()
+            phases = self.phases()
             async with asyncio.TaskGroup() as tg:
                 for name, tick in self.tasks().items():
-                    tg.create_task(run_periodic(self.clock, self.timing[name], tick), name=name)
+                    periodic = run_periodic(
+                        self.clock, self.timing[name], tick, origin=origin, phase_s=phases[name]
+                    )
+                    tg.create_task(periodic, name=name)
                 for service in services:
                     tg.create_task(service())
                 tg.create_task(self._wait_stop(stop), name="stop")

@@ -13,7 +13,7 @@ from pathlib import Path
 import structlog
 
 from orion_daemon import __version__
-from orion_daemon.clock import MonotonicClock
+from orion_daemon.clock import MonotonicClock, precise_event_loop
 from orion_daemon.config import BusConfig, Config, load_config
 from orion_daemon.errors import BusError, ConfigError
 from orion_daemon.logs import configure_logging
@@ -140,7 +140,7 @@ async def _serve(cfg: Config, args: argparse.Namespace) -> int:
     )
     clock = MonotonicClock()
     notifier = SystemdNotifier(log=log.bind(component="notify"))
-    daemon = Daemon(cfg, clock, buses=buses, log=log, notifier=notifier)
+    daemon = Daemon(cfg, clock, buses=buses, log=log, notifier=notifier, stagger=True)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -187,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     configure_logging(args.log_level or cfg.logging.level)
     try:
-        return asyncio.run(_serve(cfg, args))
+        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+            return runner.run(_serve(cfg, args))
     except BusError as exc:
         structlog.get_logger("orion.daemon").error("bus_open_failed", error=str(exc))
         print(f"orion-daemon: error: {exc}", file=sys.stderr)

@@ -121,14 +121,26 @@ class GcPauses:
         }
 
 
-async def run_periodic(clock: Clock, timing: TaskTiming, tick: Callable[[float], None]) -> None:
+async def run_periodic(
+    clock: Clock,
+    timing: TaskTiming,
+    tick: Callable[[float], None],
+    *,
+    origin: float | None = None,
+    phase_s: float = 0.0,
+) -> None:
     """Call ``tick(now)`` every ``timing.period_s`` on absolute deadlines, forever.
+
+    Deadlines are ``origin + phase_s + k·period`` (``origin`` defaults to now):
+    tasks given one origin and different phases never fall due at the same
+    instant, so one does not wait behind another's compute (see
+    :meth:`orion_daemon.daemon.Daemon.phases`).
 
     A tick that ends after the next deadline counts as an overrun and the
     schedule skips the missed deadlines instead of bursting to catch up.
     """
     period = timing.period_s
-    origin = clock.now()
+    origin = (clock.now() if origin is None else origin) + phase_s
     k = 1  # deadlines are origin + k·period: no accumulated rounding, no drift
     last_start: float | None = None
     while True:

@@ -11,7 +11,16 @@ encode the three command frames. The vehicle moves on a 6-DOF drift, so the IK
 target moves every cycle. Each stage is timed with perf_counter; medians and
 p99 over all cycles after a warm-up. ``--json`` prints one object for the
 default predictor (keys cycle_p50_us, cycle_p99_us, predict_us, ik_us,
-ik_iterations, ruckig_us) with the per-predictor figures under "predictors".
+ik_iterations, ruckig_us, floor_us, cycle_over_floor) with the per-predictor
+figures under "predictors".
+
+floor_us: what the same library work costs with no glue around it, timed in
+the same run: one pinocchio FK (forwardKinematics + updateFramePlacement),
+per IK iteration of the cycle's median count (at least one) one
+computeFrameJacobian, log3 and 6×6 solve, one ruckig update of the configured
+output interface, and the three command encodes, in a tight loop on
+preallocated arrays. cycle_p50_us / floor_us is what the Python around them
+costs (target ≤ 2).
 """
 
 from __future__ import annotations
@@ -28,6 +37,8 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
+from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -36,7 +47,7 @@ from orion_daemon.codec import Codec  # noqa: E402
 from orion_daemon.compensation import pose6_to_se3  # noqa: E402
 from orion_daemon.config import Config, load_config  # noqa: E402
 from orion_daemon.controller import Controller  # noqa: E402
-from orion_daemon.kinematics import arm_kinematics  # noqa: E402
+from orion_daemon.kinematics import _solve_vec, arm_kinematics  # noqa: E402
 from orion_daemon.records import MasterArmHalf, NavKind, NavSample  # noqa: E402
 
 Q_MASTER = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)
@@ -143,6 +154,51 @@ def bench(cfg: Config, kind: Literal["paper", "kalman"], cycles: int) -> dict[st
     return {k: round(v, 1) for k, v in out.items()}
 
 
+def floor(cfg: Config, iterations: int, reps: int) -> float:
+    """Median µs of the cycle's library calls alone (see the module docstring)."""
+    kin = arm_kinematics(cfg)
+    model, data, fid = kin._model, kin._data, kin._frame_id
+    codec = Codec.from_config(cfg)
+    n = len(cfg.arm.joints)
+    dt = 1.0 / cfg.tasks.command_hz
+    otg, inp, out = Ruckig(n, dt), InputParameter(n), OutputParameter(n)
+    inp.max_velocity = [j.velocity for j in cfg.arm.joints]
+    inp.max_acceleration = [j.acceleration for j in cfg.arm.joints]
+    inp.max_jerk = [j.jerk for j in cfg.arm.joints]
+    inp.current_position = list(Q_MASTER)
+    inp.current_velocity = [0.0] * n
+    inp.current_acceleration = [0.0] * n
+    velocity = cfg.compensation.output == "proportional"
+    if velocity:
+        inp.control_interface = ControlInterface.Velocity
+        inp.target_velocity = [0.01] * n
+    else:
+        inp.target_position = [q + 0.01 for q in Q_MASTER]
+    inp.target_acceleration = [0.0] * n
+    q = np.array(Q_MASTER)
+    R_t = np.eye(3)
+    e = np.full(6, 1e-3)
+    damp = 1e-6 * np.eye(n)
+    lwa = pin.LOCAL_WORLD_ALIGNED
+    cmd = [*Q_MASTER[0:3], 1.0]
+    times: list[float] = []
+    for k in range(reps):
+        t0 = time.perf_counter()
+        pin.forwardKinematics(model, data, q)
+        pin.updateFramePlacement(model, data, fid)
+        for _ in range(max(1, iterations)):
+            J = pin.computeFrameJacobian(model, data, q, fid, lwa)
+            pin.log3(R_t @ data.oMf[fid].rotation.T)
+            _solve_vec(J.T @ J + damp, J.T @ e)
+        otg.update(inp, out)
+        c = k % 16
+        codec.encode("command_a", cmd, c)
+        codec.encode("command_b", cmd, c)
+        codec.encode("command_aux", [0.05, 1.0], c)
+        times.append(time.perf_counter() - t0)
+    return 1e6 * statistics.median(times[reps // 10 :])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--cycles", type=int, default=5000)
@@ -152,6 +208,9 @@ def main() -> int:
     cfg = load_config(args.config)
     kinds: tuple[Literal["paper", "kalman"], ...] = ("kalman", "paper")
     results = {kind: bench(cfg, kind, args.cycles) for kind in kinds}
+    for r in results.values():
+        r["floor_us"] = round(floor(cfg, int(r["ik_iterations"]), args.cycles), 1)
+        r["cycle_over_floor"] = round(r["cycle_p50_us"] / r["floor_us"], 2)
     default = results[cfg.predictor.kind]
     if args.json:
         print(json.dumps({**default, "predictor": cfg.predictor.kind, "predictors": results}))
@@ -166,11 +225,13 @@ def main() -> int:
         "encode3_us",
         "ik_iterations",
         "ik_iterations_max",
+        "floor_us",
+        "cycle_over_floor",
     )
     print(f"{'predictor':<10}" + "".join(f"{c:>18}" for c in cols))
     for kind, r in results.items():
         print(f"{kind:<10}" + "".join(f"{r[c]:>18}" for c in cols))
-    print("target: whole cycle median < 130 µs (one CAN frame time at 1 Mbit/s)")
+    print("target: whole cycle median < 130 µs (one CAN frame time at 1 Mbit/s), ≤ 2× floor_us")
     return 0
 
 

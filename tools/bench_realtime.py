@@ -123,6 +123,10 @@ def _register_interface() -> None:
 
 
 def daemon_child(argv: list[str]) -> int:
+    sched = os.environ.pop("ORION_BENCH_SCHED", "other")
+    if sched.startswith("fifo:"):
+        # What systemd's CPUSchedulingPolicy=fifo does before it execs the service.
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sched[5:])))
     _register_interface()
     from orion_daemon.main import main as daemon_main
 
@@ -323,7 +327,7 @@ def write_config(base: Path, command_hz: float, out: Path) -> Path:
 
 
 def one_run(
-    base_cfg: Path, command_hz: float, load: str, duration: float, settle: float
+    base_cfg: Path, command_hz: float, load: str, duration: float, settle: float, sched: str
 ) -> dict[str, Any]:
     from orion_daemon.config import load_config
 
@@ -353,7 +357,12 @@ def one_run(
             "--log-level",
             "warning",
         ]
-        env = {**os.environ, "NOTIFY_SOCKET": str(tmp / "notify"), "PYTHONUNBUFFERED": "1"}
+        env = {
+            **os.environ,
+            "NOTIFY_SOCKET": str(tmp / "notify"),
+            "PYTHONUNBUFFERED": "1",
+            "ORION_BENCH_SCHED": sched,
+        }
         t_spawn = time.monotonic()
         daemon = subprocess.Popen(argv, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
         try:
@@ -402,6 +411,7 @@ def one_run(
     return {
         "command_hz": command_hz,
         "load": load,
+        "sched": sched,
         "cpu_pct": round(100 * (cpu1 - cpu0) / window, 2),
         "rss_mb": round(rss, 1),
         "ready_s": round(ready_s, 3),
@@ -442,16 +452,22 @@ def main() -> int:
     ap.add_argument("--settle", type=float, default=2.0, help="seconds compensated before")
     ap.add_argument("--hz", default="100,500", help="command_hz values, comma-separated")
     ap.add_argument("--load", default="idle,hog", help="loads: idle, hog (comma-separated)")
+    ap.add_argument(
+        "--sched",
+        default="other",
+        help="daemon scheduling: other (SCHED_OTHER) or fifo:PRIO (SCHED_FIFO), comma-separated",
+    )
     ap.add_argument("--config", type=Path, default=REPO / "hwconfig" / "orion7p.yaml")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     runs = []
-    for load in args.load.split(","):
-        for hz in (float(h) for h in args.hz.split(",")):
-            r = one_run(args.config, hz, load.strip(), args.duration, args.settle)
-            runs.append(r)
-            if not args.json:
-                print(json.dumps(r), flush=True)
+    for sched in args.sched.split(","):
+        for load in args.load.split(","):
+            for hz in (float(h) for h in args.hz.split(",")):
+                r = one_run(args.config, hz, load.strip(), args.duration, args.settle, sched)
+                runs.append(r)
+                if not args.json:
+                    print(json.dumps(r), flush=True)
     out = {
         "runs": runs,
         "cpus": os.cpu_count(),
