@@ -250,9 +250,11 @@ class Feeder:
 
 
 # ------------------------------------------------------------------ measuring
-def proc_cpu_s(pid: int) -> float:
+def proc_cpu_s(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of a process, all its threads."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tck = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tck, int(fields[12]) / tck
 
 
 def proc_rss_mb(pid: int) -> float:
@@ -412,7 +414,8 @@ def one_run(
         "command_hz": command_hz,
         "load": load,
         "sched": sched,
-        "cpu_pct": round(100 * (cpu1 - cpu0) / window, 2),
+        "cpu_pct": round(100 * (sum(cpu1) - sum(cpu0)) / window, 2),
+        "cpu_sys_pct": round(100 * (cpu1[1] - cpu0[1]) / window, 2),
         "rss_mb": round(rss, 1),
         "ready_s": round(ready_s, 3),
         "interval_p50_ms": round(quantile(iv, 0.5), 3),
