@@ -33,7 +33,9 @@ window), ``rss_mb``, ``ready_s`` (spawn → READY=1 on the notify socket),
 spacing from its kernel timestamps), ``lateness_p99_ms`` and ``overruns``
 (the daemon's command task over the window, from its status histograms; a
 bucket's upper edge), ``duration_s``, ``gc_max_ms`` (longest GC pause since
-the daemon started). ``--json`` prints ``{"runs": [...], ...}``.
+the daemon started); besides, ``orionctl_status_ms`` (wall time of one
+``orionctl status`` after the window), ``cpu_sys_pct``, ``compute_p99_ms``,
+``feeder_cpu_pct`` and frame counts. ``--json`` prints ``{"runs": [...], ...}``.
 A 10-minute run: ``--duration 600``.
 """
 
@@ -303,6 +305,15 @@ def request_compensated(sock_path: Path) -> str:
             return f"refused: {exc.reason}"
 
 
+def time_orionctl(sock_path: Path) -> float:
+    """Wall time of one ``orionctl status`` (a fresh interpreter, as an operator runs it)."""
+    argv = [sys.executable, "-c", "import sys; from orion_daemon.cli.main import main; "
+            "sys.exit(main())", "--socket", str(sock_path), "status"]  # fmt: skip
+    t0 = time.monotonic()
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, cwd=REPO)
+    return 1e3 * (time.monotonic() - t0)
+
+
 @contextlib.contextmanager
 def hogs(load: str) -> Iterator[list[subprocess.Popen[bytes]]]:
     procs: list[subprocess.Popen[bytes]] = []
@@ -394,6 +405,7 @@ def one_run(
             fcpu1 = time.process_time()
             s1 = status(ctl)
             rss = proc_rss_mb(daemon.pid)
+            orionctl_ms = time_orionctl(ctl)
         finally:
             daemon.send_signal(signal.SIGTERM)
             try:
@@ -431,6 +443,7 @@ def one_run(
         "overruns": c1["overruns"] - c0["overruns"],
         "duration_s": round(window, 2),
         "gc_max_ms": round(1e-3 * gc_pause["max_us"], 3) if "max_us" in gc_pause else None,
+        "orionctl_status_ms": round(orionctl_ms, 1),
         "gc_collections": (s1.get("gc") or {}).get("collections"),
         "commands_seen": len(ts),
         "commands_expected": round(window * command_hz),
