@@ -25,7 +25,9 @@ CPU accounting and force the Notifier's thread path; a separate process with
 its own CPU figure (``feeder_cpu_pct``) perturbs less and is measured apart.
 
 ``load``: ``idle`` (nothing else started) or ``hog`` (one busy-looping
-process per core, same priority as the daemon, started before it).
+process per core at normal priority, started before the daemon). ``--sched``:
+the daemon's scheduling, by default as the unit sets it (``SCHED_FIFO`` 10;
+needs root), or ``other``.
 
 Per run: ``cpu_pct`` (daemon process, user+system, % of one core, over the
 window), ``rss_mb``, ``ready_s`` (spawn → READY=1 on the notify socket),
@@ -127,8 +129,13 @@ def _register_interface() -> None:
 def daemon_child(argv: list[str]) -> int:
     sched = os.environ.pop("ORION_BENCH_SCHED", "other")
     if sched.startswith("fifo:"):
-        # What systemd's CPUSchedulingPolicy=fifo does before it execs the service.
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sched[5:])))
+        # What the unit's CPUSchedulingPolicy=fifo makes systemd do before exec.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sched[5:])))
+        except PermissionError:
+            msg = "bench_realtime: SCHED_FIFO needs root or CAP_SYS_NICE (or --sched other)"
+            print(msg, file=sys.stderr)
+            return 2
     _register_interface()
     from orion_daemon.main import main as daemon_main
 
@@ -305,6 +312,13 @@ def request_compensated(sock_path: Path) -> str:
             return f"refused: {exc.reason}"
 
 
+def _recv_or_empty(sock: socket.socket) -> str:
+    try:
+        return sock.recv(4096).decode()
+    except TimeoutError:
+        return ""
+
+
 def time_orionctl(sock_path: Path) -> float:
     """Wall time of one ``orionctl status`` (a fresh interpreter, as an operator runs it)."""
     argv = [sys.executable, "-c", "import sys; from orion_daemon.cli.main import main; "
@@ -377,13 +391,14 @@ def one_run(
             "ORION_BENCH_SCHED": sched,
         }
         t_spawn = time.monotonic()
-        daemon = subprocess.Popen(argv, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+        # The daemon's log goes to a file: a pipe nobody reads would stall it when full.
+        log_file = (tmp / "daemon.log").open("wb")
+        daemon = subprocess.Popen(argv, env=env, stderr=log_file, stdout=log_file)
         try:
-            notify.settimeout(30.0)
-            while True:
-                msg = notify.recv(4096).decode()
-                if "READY=1" in msg.split("\n"):
-                    break
+            notify.settimeout(0.2)
+            while "READY=1" not in _recv_or_empty(notify).split("\n"):
+                if daemon.poll() is not None or time.monotonic() - t_spawn > 30.0:
+                    raise RuntimeError(f"daemon not READY (exit code {daemon.returncode})")
             ready_s = time.monotonic() - t_spawn
             start = time.monotonic()
             # Inputs flow; engage compensation as soon as the daemon accepts it.
@@ -409,14 +424,15 @@ def one_run(
         finally:
             daemon.send_signal(signal.SIGTERM)
             try:
-                _, err = daemon.communicate(timeout=10)
+                daemon.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 daemon.kill()
-                _, err = daemon.communicate()
+                daemon.wait()
             feeder.close()
             notify.close()
-    if daemon.returncode != 0:
-        sys.stderr.write(err.decode(errors="replace")[-2000:])
+            log_file.close()
+            if daemon.returncode != 0:
+                sys.stderr.write((tmp / "daemon.log").read_text(errors="replace")[-2000:])
     c0, c1 = s0["tasks"]["command"], s1["tasks"]["command"]
     ts = feeder.command_t
     iv = [1e3 * (b - a) for a, b in itertools.pairwise(ts)]
@@ -470,8 +486,9 @@ def main() -> int:
     ap.add_argument("--load", default="idle,hog", help="loads: idle, hog (comma-separated)")
     ap.add_argument(
         "--sched",
-        default="other",
-        help="daemon scheduling: other (SCHED_OTHER) or fifo:PRIO (SCHED_FIFO), comma-separated",
+        default="fifo:10",
+        help="daemon scheduling: fifo:PRIO (SCHED_FIFO, as systemd/orion-daemon.service sets "
+        "it; needs root) or other (SCHED_OTHER), comma-separated (default: fifo:10)",
     )
     ap.add_argument("--config", type=Path, default=REPO / "hwconfig" / "orion7p.yaml")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
