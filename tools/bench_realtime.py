@@ -176,7 +176,7 @@ class Feeder:
     """Sends the daemon's inputs on schedule and timestamps its command frames."""
 
     def __init__(self, cfg: Any, ports: Mapping[str, tuple[int, int]]) -> None:
-        from orion_daemon.codec import Codec
+        from orion_daemon.can.codec import Codec
 
         self.codec = Codec.from_config(cfg)
         self.socks: dict[str, socket.socket] = {}
@@ -356,12 +356,12 @@ def write_config(base: Path, command_hz: float, out: Path) -> Path:
 def one_run(
     base_cfg: Path, command_hz: float, load: str, duration: float, settle: float, sched: str
 ) -> dict[str, Any]:
-    from orion_daemon.config import load_config
+    from orion_daemon.config.load import load_config
 
     with tempfile.TemporaryDirectory(prefix="orion-rt-") as tmp_s, hogs(load):
         tmp = Path(tmp_s)
         cfg_path = write_config(base_cfg, command_hz, tmp / "orion7p.yaml")
-        cfg = load_config(cfg_path, check_urdf=False)
+        cfg = load_config(cfg_path)
         buses = list(cfg.can.buses)
         ports = dict(zip(buses, free_port_pairs(len(buses)), strict=True))
         feeder = Feeder(cfg, ports)
