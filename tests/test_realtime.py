@@ -18,8 +18,10 @@ from orion_daemon.runtime.daemon import Daemon
 from orion_daemon.runtime.timing import GcPauses, TaskTiming, run_periodic
 from tests.harness import REPO, load_test_config, virtual_buses
 
-_spec = importlib.util.spec_from_file_location("bench_realtime", REPO / "tools" / "bench_realtime.py")
-assert _spec is not None and _spec.loader is not None
+_BENCH = REPO / "tools" / "bench_realtime.py"
+_spec = importlib.util.spec_from_file_location("bench_realtime", _BENCH)
+assert _spec is not None
+assert _spec.loader is not None
 bench_realtime = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench_realtime)
 
