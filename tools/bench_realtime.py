@@ -27,7 +27,8 @@ its own CPU figure (``feeder_cpu_pct``) perturbs less and is measured apart.
 ``load``: ``idle`` (nothing else started) or ``hog`` (one busy-looping
 process per core at normal priority, started before the daemon). ``--sched``:
 the daemon's scheduling, by default as the unit sets it (``SCHED_FIFO`` 10;
-needs root), or ``other``.
+needs root; the feeder then runs SCHED_FIFO one level below the daemon, as
+the bus's other nodes, which do not share this CPU), or ``other``.
 
 Per run: ``cpu_pct`` (daemon process, user+system, % of one core, over the
 window), ``rss_mb``, ``ready_s`` (spawn → READY=1 on the notify socket),
@@ -312,6 +313,30 @@ def request_compensated(sock_path: Path) -> str:
             return f"refused: {exc.reason}"
 
 
+def _normal() -> None:
+    """In a child: back to normal scheduling (the feeder may be SCHED_FIFO)."""
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+@contextlib.contextmanager
+def feeder_priority(sched: str) -> Iterator[None]:
+    """With a SCHED_FIFO daemon the feeder runs SCHED_FIFO one level below it.
+
+    The feeder stands for the other nodes on the bus, which do not share this
+    machine's CPU: it must not be delayed by the load (a late master frame is
+    an input timeout), and one level below the daemon it never preempts it.
+    """
+    if not sched.startswith("fifo:"):
+        yield
+        return
+    prio = max(1, int(sched[5:]) - 1)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def _recv_or_empty(sock: socket.socket) -> str:
     try:
         return sock.recv(4096).decode()
@@ -324,7 +349,7 @@ def time_orionctl(sock_path: Path) -> float:
     argv = [sys.executable, "-c", "import sys; from orion_daemon.cli.main import main; "
             "sys.exit(main())", "--socket", str(sock_path), "status"]  # fmt: skip
     t0 = time.monotonic()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, cwd=REPO)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, cwd=REPO, preexec_fn=_normal)
     return 1e3 * (time.monotonic() - t0)
 
 
@@ -358,7 +383,11 @@ def one_run(
 ) -> dict[str, Any]:
     from orion_daemon.config.load import load_config
 
-    with tempfile.TemporaryDirectory(prefix="orion-rt-") as tmp_s, hogs(load):
+    with (
+        tempfile.TemporaryDirectory(prefix="orion-rt-") as tmp_s,
+        hogs(load),
+        feeder_priority(sched),
+    ):
         tmp = Path(tmp_s)
         cfg_path = write_config(base_cfg, command_hz, tmp / "orion7p.yaml")
         cfg = load_config(cfg_path)
