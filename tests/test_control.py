@@ -254,8 +254,14 @@ async def test_hello_and_status(channel_prefix: str, sock_path: Path) -> None:
         assert reply["id"] == "abc"
         assert reply["ok"] is True
         status = reply["result"]
-        snap = h.daemon.snapshot()  # no time passed since: identical apart from "control"
-        assert {k: v for k, v in status.items() if k != "control"} == json.loads(encode_line(snap))
+        # No virtual time passed since: identical apart from "control" and "gc"
+        # (the collector runs on real allocations, whenever its thresholds trip).
+        snap = h.daemon.snapshot()
+        live = ("control", "gc")
+        assert {k: v for k, v in status.items() if k not in live} == {
+            k: v for k, v in json.loads(encode_line(snap)).items() if k not in live
+        }
+        assert set(status["gc"]) == {"collections", "frozen", "pause"}
         assert status["control"]["clients"] == 1
         assert status["control"]["requests"] == 2
         assert status["tasks"]["command"]["ticks"] == 50

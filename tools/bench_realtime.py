@@ -38,7 +38,9 @@ spacing from its kernel timestamps), ``lateness_p99_ms`` and ``overruns``
 bucket's upper edge), ``duration_s``, ``gc_max_ms`` (longest GC pause since
 the daemon started); besides, ``orionctl_status_ms`` (wall time of one
 ``orionctl status`` after the window), ``cpu_sys_pct``, ``compute_p99_ms``,
-``feeder_cpu_pct`` and frame counts. ``--json`` prints ``{"runs": [...], ...}``.
+``feeder_cpu_pct`` and frame counts. ``no_inputs``: the daemon's CPU share
+with no inputs at all (bypass, timers only; ``--no-inputs S``). ``--json``
+prints ``{"runs": [...], "no_inputs": {...}, ...}``.
 A 10-minute run: ``--duration 600``.
 """
 
@@ -379,7 +381,14 @@ def write_config(base: Path, command_hz: float, out: Path) -> Path:
 
 
 def one_run(
-    base_cfg: Path, command_hz: float, load: str, duration: float, settle: float, sched: str
+    base_cfg: Path,
+    command_hz: float,
+    load: str,
+    duration: float,
+    settle: float,
+    sched: str,
+    *,
+    feed: bool = True,
 ) -> dict[str, Any]:
     from orion_daemon.config.load import load_config
 
@@ -429,6 +438,18 @@ def one_run(
                 if daemon.poll() is not None or time.monotonic() - t_spawn > 30.0:
                     raise RuntimeError(f"daemon not READY (exit code {daemon.returncode})")
             ready_s = time.monotonic() - t_spawn
+            if not feed:
+                # No inputs at all: what the daemon costs just keeping its timers.
+                time.sleep(settle)
+                cpu0, w0 = proc_cpu_s(daemon.pid), time.monotonic()
+                time.sleep(duration)
+                cpu1, w1 = proc_cpu_s(daemon.pid), time.monotonic()
+                return {
+                    "sched": sched,
+                    "cpu_pct": round(100 * (sum(cpu1) - sum(cpu0)) / (w1 - w0), 2),
+                    "duration_s": round(w1 - w0, 2),
+                    "ready_s": round(ready_s, 3),
+                }
             start = time.monotonic()
             # Inputs flow; engage compensation as soon as the daemon accepts it.
             mode, tries = "", 0
@@ -519,6 +540,13 @@ def main() -> int:
         help="daemon scheduling: fifo:PRIO (SCHED_FIFO, as systemd/orion-daemon.service sets "
         "it; needs root) or other (SCHED_OTHER), comma-separated (default: fifo:10)",
     )
+    ap.add_argument(
+        "--no-inputs",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="also measure the daemon's CPU with no inputs for S seconds (0: skip)",
+    )
     ap.add_argument("--config", type=Path, default=REPO / "hwconfig" / "orion7p.yaml")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
@@ -530,8 +558,16 @@ def main() -> int:
                 runs.append(r)
                 if not args.json:
                     print(json.dumps(r), flush=True)
-    out = {
-        "runs": runs,
+    out: dict[str, Any] = {"runs": runs}
+    if args.no_inputs > 0:
+        sched = args.sched.split(",")[0]
+        cfg_hz = float(yaml.safe_load(args.config.read_text())["tasks"]["command_hz"])
+        out["no_inputs"] = one_run(
+            args.config, cfg_hz, "idle", args.no_inputs, args.settle, sched, feed=False
+        )
+        if not args.json:
+            print(json.dumps({"no_inputs": out["no_inputs"]}), flush=True)
+    out |= {
         "cpus": os.cpu_count(),
         "loadavg_1m": round(os.getloadavg()[0], 2),
         "transport": "udp loopback pair per bus, feeder in its own process",

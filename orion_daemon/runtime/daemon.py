@@ -44,6 +44,7 @@ INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "feedback": ("feedback_a", "feedback_b", "feedback_aux"),
     "nav": ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity"),
 }
+STAGGER_S = 20e-6  # between the deadlines of consecutive tasks (Daemon.phases)
 AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
 
 
@@ -527,16 +528,21 @@ class Daemon:
     def phases(self) -> dict[str, float]:
         """Offset of each task's deadlines from the shared origin, seconds.
 
-        Staggered (the real daemon): within each command period the command
-        task falls due first, then the predictor (0.1 of the period later), the
-        compensation (0.2: it reads the fresh prediction) and the status beat
-        (0.5), so a command tick never queues behind the IK solve. Unstaggered
-        (virtual time, where a tick takes no time, and replay, which counts
-        ``k·period`` from the origin) every task falls due at ``k·period``.
+        Staggered (the real daemon): the tasks fall due a few microseconds
+        apart, command first, then predictor, compensation (it reads the fresh
+        prediction) and status. Ties between equal deadlines are broken by the
+        loop's timer heap in no particular order, so with equal deadlines a
+        command tick could wait behind the IK solve; microsecond offsets fix
+        the order and still let one wake-up serve them all (offsets of a
+        fraction of the period cost a wake-up per task: with no inputs, at
+        SCHED_FIFO, 10 s from /proc on a busy 2-core machine, 1.8-1.9 % of one
+        core against 2.2-2.7 %; ``tools/bench_realtime.py`` prints it as
+        ``no_inputs``). Unstaggered (virtual time, where a
+        tick takes no time, and replay, which counts ``k·period`` from the
+        origin) every task falls due at ``k·period``.
         """
-        frac = {"command": 0.0, "predictor": 0.1, "compensation": 0.2, "status": 0.5}
-        period = 1.0 / self.cfg.tasks.command_hz
-        return {name: (frac[name] * period if self.stagger else 0.0) for name in frac}
+        order = ("command", "predictor", "compensation", "status")
+        return {name: (i * STAGGER_S if self.stagger else 0.0) for i, name in enumerate(order)}
 
     def _register_params(self) -> None:
         """Every tunable of the config's table, read from and applied to the live sections.
