@@ -511,6 +511,9 @@ def one_run(
         "gc_max_ms": round(1e-3 * gc_pause["max_us"], 3) if "max_us" in gc_pause else None,
         "orionctl_status_ms": round(orionctl_ms, 1),
         "gc_collections": (s1.get("gc") or {}).get("collections"),
+        "gaps": sum(1 for x in iv if x > 1.5e3 / command_hz),
+        "lateness_max_ms": round(1e-3 * c1["lateness"]["max_us"], 3),
+        "compute_max_ms": round(1e-3 * c1["compute"]["max_us"], 3),
         "commands_seen": len(ts),
         "commands_expected": round(window * command_hz),
         "compute_p99_ms": round(
