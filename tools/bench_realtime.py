@@ -389,6 +389,7 @@ def one_run(
     sched: str,
     *,
     feed: bool = True,
+    profile: Path | None = None,
 ) -> dict[str, Any]:
     from orion_daemon.config.load import load_config
 
@@ -463,9 +464,21 @@ def one_run(
             s0 = status(ctl)
             cpu0, w0 = proc_cpu_s(daemon.pid), time.monotonic()
             fcpu0 = time.process_time()
+            spy = None
+            if profile is not None:
+                # A sampling profile of the window (py-spy, dev extra), as collapsed stacks.
+                out_txt = profile / f"daemon_{command_hz:g}hz_{load}_{sched}.txt"
+                spy = subprocess.Popen(
+                    [str(Path(sys.executable).parent / "py-spy"), "record", "-p", str(daemon.pid), "-d", str(int(duration)),
+                     "-r", "500", "--nonblocking", "--idle", "--format", "raw",
+                     "-o", str(out_txt)],
+                    stdout=subprocess.DEVNULL,
+                )  # fmt: skip
             feeder.recording = True
             feeder.run_until(w0 + duration, start)
             feeder.recording = False
+            if spy is not None:
+                spy.wait()
             cpu1, w1 = proc_cpu_s(daemon.pid), time.monotonic()
             fcpu1 = time.process_time()
             s1 = status(ctl)
@@ -550,6 +563,13 @@ def main() -> int:
         metavar="S",
         help="also measure the daemon's CPU with no inputs for S seconds (0: skip)",
     )
+    ap.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="record each window with py-spy (collapsed stacks, idle included) into DIR",
+    )
     ap.add_argument("--config", type=Path, default=REPO / "hwconfig" / "orion7p.yaml")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
@@ -557,7 +577,15 @@ def main() -> int:
     for sched in args.sched.split(","):
         for load in args.load.split(","):
             for hz in (float(h) for h in args.hz.split(",")):
-                r = one_run(args.config, hz, load.strip(), args.duration, args.settle, sched)
+                r = one_run(
+                    args.config,
+                    hz,
+                    load.strip(),
+                    args.duration,
+                    args.settle,
+                    sched,
+                    profile=args.profile,
+                )
                 runs.append(r)
                 if not args.json:
                     print(json.dumps(r), flush=True)
