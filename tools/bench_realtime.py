@@ -470,8 +470,8 @@ def one_run(
                 out_txt = profile / f"daemon_{command_hz:g}hz_{load}_{sched}.txt"
                 spy = subprocess.Popen(
                     [str(Path(sys.executable).parent / "py-spy"), "record", "-p", str(daemon.pid),
-                     "-d", str(int(duration)), "-r", "500", "--nonblocking", "--idle", "--format", "raw",
-                     "-o", str(out_txt)],
+                     "-d", str(int(duration)), "-r", "500", "--nonblocking", "--idle",
+                     "--format", "raw", "-o", str(out_txt)],
                     stdout=subprocess.DEVNULL,
                 )  # fmt: skip
             feeder.recording = True
