@@ -15,11 +15,12 @@ ik_iterations, ruckig_us, floor_us, cycle_over_floor) with the per-predictor
 figures under "predictors".
 
 floor_us: what the same library work costs with no glue around it, timed in
-the same run: one pinocchio FK (forwardKinematics + updateFramePlacement),
-per IK iteration of the cycle's median count (at least one) one
-computeFrameJacobian, log3 and 6×6 solve, one ruckig update of the configured
-output interface, and the three command encodes, in a tight loop on
-preallocated arrays. cycle_p50_us / floor_us is what the Python around them
+the same run: one pinocchio FK (forwardKinematics + updateFramePlacement);
+for the IK at the cycle's median iteration count n (at least one), n + 1
+residuals (computeFrameJacobian, log3) and n 6×6 solves; for the
+feed-forward two computeFrameJacobian and one 6×6 solve; one ruckig update
+of the configured output interface; the three command encodes; in a tight
+loop on preallocated arrays. cycle_p50_us / floor_us is what the Python around them
 costs (target ≤ 2).
 """
 
@@ -187,10 +188,16 @@ def floor(cfg: Config, iterations: int, reps: int) -> float:
         t0 = time.perf_counter()
         pin.forwardKinematics(model, data, q)
         pin.updateFramePlacement(model, data, fid)
-        for _ in range(max(1, iterations)):
+        # IK: the residual (J and the pose error) at the seed and after each step.
+        for i in range(max(1, iterations) + 1):
             J = pin.computeFrameJacobian(model, data, q, fid, lwa)
             pin.log3(R_t @ data.oMf[fid].rotation.T)
-            _solve_vec(J.T @ J + damp, J.T @ e)
+            if i:
+                _solve_vec(J.T @ J + damp, J.T @ e)
+        # Feed-forward: J at the master and at the solution, one damped solve.
+        pin.computeFrameJacobian(model, data, q, fid, lwa)
+        J = pin.computeFrameJacobian(model, data, q, fid, lwa)
+        _solve_vec(J @ J.T + damp, e)
         otg.update(inp, out)
         c = k % 16
         codec.encode("command_a", cmd, c)
