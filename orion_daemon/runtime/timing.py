@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -84,14 +85,62 @@ class TaskTiming:
         }
 
 
-async def run_periodic(clock: Clock, timing: TaskTiming, tick: Callable[[float], None]) -> None:
+class GcPauses:
+    """Every cyclic-GC pause of this process, timed with ``gc.callbacks``.
+
+    The collector runs on whichever thread allocates when a threshold trips, so
+    on the loop thread a pause delays whatever tick is running: its length is a
+    direct bound on the jitter it adds to the control path (``status``'s ``gc``).
+    """
+
+    def __init__(self) -> None:
+        self.pause = Histogram()
+        self.collections = [0, 0, 0]
+        self._t0 = 0.0
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        self.pause.add(time.perf_counter() - self._t0)
+        self.collections[info.get("generation", 0)] += 1
+
+    def install(self) -> None:
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def remove(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "collections": list(self.collections),
+            "frozen": gc.get_freeze_count(),
+            "pause": self.pause.summary_us(),
+        }
+
+
+async def run_periodic(
+    clock: Clock,
+    timing: TaskTiming,
+    tick: Callable[[float], None],
+    *,
+    origin: float | None = None,
+    phase_s: float = 0.0,
+) -> None:
     """Call ``tick(now)`` every ``timing.period_s`` on absolute deadlines, forever.
+
+    Deadlines are ``origin + phase_s + k·period`` (``origin`` defaults to now):
+    tasks given one origin and different phases never fall due at the same
+    instant, so one does not wait behind another's compute (see
+    :meth:`orion_daemon.daemon.Daemon.phases`).
 
     A tick that ends after the next deadline counts as an overrun and the
     schedule skips the missed deadlines instead of bursting to catch up.
     """
     period = timing.period_s
-    origin = clock.now()
+    origin = (clock.now() if origin is None else origin) + phase_s
     k = 1  # deadlines are origin + k·period: no accumulated rounding, no drift
     last_start: float | None = None
     while True:
