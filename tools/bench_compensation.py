@@ -29,7 +29,9 @@ nothing unless ``--out`` is given), ``--json`` (one JSON object on stdout:
 ``--tune-paper`` (grid search of the paper controller's μ/λ and speed gain
 over all Table I rows, objective: mean over rows of the 3-D RMS tip deviation;
 writes docs/results/paper_tuning.json and benchmarks with the result),
-``--scenarios a,b``, ``--duration S``, ``--no-plots``.
+``--scenarios a,b``, ``--duration S``, ``--no-plots``, ``--mcap DIR``
+(each run's ground truth as ``DIR/<scenario>_<controller>.mcap``, for Foxglove),
+``--profile mockup|dfki|both``.
 Two worker processes (the target machine has two cores).
 """
 
@@ -107,6 +109,7 @@ class Job:
     duration_s: float | None
     tuning: PaperTuning
     record: bool
+    mcap_dir: Path | None = None
     profile: ProfileName = "mockup"
 
 
@@ -154,6 +157,12 @@ def run_job(job: Job) -> dict[str, Any]:
         plant_params=load_profile_plant(job.profile),
     )
     dev = res.deviation()
+    if job.mcap_dir is not None:
+        from orion_daemon.sim.mcap_out import simlog_to_mcap
+
+        job.mcap_dir.mkdir(parents=True, exist_ok=True)
+        name = f"{job.scenario}_{job.controller}{_profile_suffix(job.profile)}.mcap"
+        simlog_to_mcap(res.log, job.mcap_dir / name, res.t_engage_s)
     tr = scenario.table_row
     out: dict[str, Any] = {
         "profile": job.profile,
@@ -191,6 +200,11 @@ def run_job(job: Job) -> dict[str, Any]:
             "pred_xyz": store["pose"],
         }
     return out
+
+
+def _profile_suffix(profile: str) -> str:
+    """File-name suffix of a profile's outputs (none for the mock-up: the historical names)."""
+    return "" if profile == "mockup" else f"_{profile}"
 
 
 def joint_margins(cfg: Config, q: Any) -> dict[str, float]:
@@ -528,6 +542,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         choices=(*PROFILES, "both"),
         help="plant profile (default: both; mockup with --quick)",
     )
+    ap.add_argument(
+        "--mcap", type=Path, default=None, metavar="DIR",
+        help="also write each run's ground truth to DIR/<scenario>_<controller>.mcap",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     _quiet()
 
@@ -566,7 +584,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     record = out_dir is not None and not args.no_plots
     jobs = [
         # the figures are drawn from the mock-up profile only
-        Job(n, c, duration, tuning, record and n in RECORDED and p == "mockup", p)
+        Job(n, c, duration, tuning, record and n in RECORDED and p == "mockup", args.mcap, p)
         for p in profiles
         for n in names
         for c in CONTROLLER_NAMES

@@ -16,6 +16,10 @@ PROTOCOL_VERSION = 1
 TELEMETRY_MIN_HZ = 0.1
 TELEMETRY_MAX_HZ = 50.0
 TELEMETRY_DEFAULT_HZ = 1.0
+#: ``subscribe`` queue lengths a client may ask for, and the default.
+QUEUE_MIN = 1
+QUEUE_MAX = 256
+QUEUE_DEFAULT = 16
 #: Mode names a client may request (FAULT is latched by the daemon, left by reset).
 REQUESTABLE_MODES = ("bypass", "compensated", "hold")
 #: Request fields besides the envelope (v, id, cmd): name -> required.
@@ -30,6 +34,8 @@ COMMANDS: Mapping[str, Mapping[str, bool]] = {
     "relatch": {},
     "telemetry": {"rate_hz": False},
     "telemetry_stop": {},
+    "subscribe": {"rate_hz": False, "queue": False},
+    "unsubscribe": {},
 }
 ENVELOPE = frozenset({"v", "id", "cmd"})
 #: Error codes that mean the request itself was rejected (counted in stats()).
