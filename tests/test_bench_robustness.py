@@ -248,3 +248,4 @@ def test_json_contract_and_report(tmp_path: Path) -> None:
     md = (tmp_path / "robustness.md").read_text()
     assert "| case00 |" in md
     assert (tmp_path / "robustness_efficiency.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "robustness.json").read_text())["summary"] == summary

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Randomized robustness suite: the compensation on motion and sensors it was never tuned for.
 
-Regenerate docs/results/robustness.md and robustness_efficiency.png::
+Regenerate docs/results/robustness.md, robustness.json and robustness_efficiency.png::
 
     nice -n 10 .venv/bin/python tools/bench_robustness.py --out docs/results
 
@@ -779,8 +779,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         md = markdown(result, result["meta"]["conditions"])
         (args.out / "robustness.md").write_text(md)
+        (args.out / "robustness.json").write_text(json.dumps(result, indent=1) + "\n")
         png = plot(result, args.out / "robustness_efficiency.png")
-        say(f"wrote {args.out / 'robustness.md'} and {png}")
+        say(f"wrote robustness.md, robustness.json and {png.name} in {args.out}")
     if args.json:
         print(json.dumps(result))
     else:
