@@ -50,6 +50,9 @@ from orion_daemon.trajectory import JointTrajectory, TrajectoryStep
 FloatArray = npt.NDArray[np.float64]
 
 NAV_BUFFER = 64  # samples between two predictor ticks; more is a stalled task, not data
+#: A prediction made longer ago than this is not used: the predictor task has
+#: stalled (it normally publishes every 20 ms); the compensation fades out.
+PREDICTION_STALE_S = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +93,13 @@ class CompensationParams:
     proportional_gain: float = 4.0
     #: proportional: derivative gain on the angle delta, s (0: a P speed controller).
     proportional_kd: float = 0.0
+    #: The output stage extrapolates a target along its feed-forward for at most
+    #: this many compensation periods past the target's stamp, then holds it
+    #: (feed-forward zero). A fresh target is up to one predictor period old
+    #: when made and is replaced one compensation period later: 2 covers that,
+    #: while a frozen target (predictor restarting, compensation task late)
+    #: never drives a joint open-loop.
+    max_extrapolation_periods: float = 2.0
 
     def check(self) -> None:
         if not self.ik_rate_bound >= 0.0:
@@ -106,6 +116,12 @@ class CompensationParams:
         check_positive("proportional_gain", self.proportional_gain, "a gain > 0 1/s")
         if not self.proportional_kd >= 0.0:
             raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
+        if not 0.0 <= self.max_extrapolation_periods <= 10.0:
+            raise Invalid(
+                "max_extrapolation_periods",
+                self.max_extrapolation_periods,
+                "a number of compensation periods in [0, 10]",
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -327,7 +343,7 @@ class Controller:
         """
         if not self.engaged:
             return
-        self._track_navigation(now, nav_fresh)
+        self._track_navigation(now, nav_fresh and self._prediction_usable(now))
         pred = self.predicted_vehicle()
         if self._hold_pose is not None:
             reference = self._hold_pose
@@ -379,9 +395,24 @@ class Controller:
             self._master_fk = (key, self.kin.fk(master_q))
         return self._master_fk[1]
 
+    def _prediction_usable(self, now: float) -> bool:
+        """The predictor is ready and its latest prediction is current.
+
+        A restarting axis (after a gap or a believed jump) makes the predictor
+        not ready while navigation is still fresh: that is treated exactly like
+        lost navigation, a fade-out from the last good prediction, held still,
+        and a fade back in once it is ready again; never a jump.
+        """
+        pred = self.prediction
+        if pred is None or not self.predictor.ready:
+            return False
+        made = pred.t - self.predictor.lookahead_s
+        return now - made <= PREDICTION_STALE_S
+
     def _track_navigation(self, now: float, nav_fresh: bool) -> None:
         if self.nav_ok and not nav_fresh:
-            # Navigation lost: keep the last prediction and fade the correction out.
+            # Navigation lost (or the predictor restarting): keep the last
+            # prediction and fade the correction out.
             self.nav_ok = False
             self._frozen_pred = self.predicted_vehicle()
             self.blend.fade_to(0.0, now, self.params.fade_s)
@@ -444,15 +475,26 @@ class Controller:
             step = self.trajectory.step_stop()
         else:
             h = max(0.0, now - tgt.t)
-            q = [
-                qi + vi * h + 0.5 * ai * h * h
-                for qi, vi, ai in zip(tgt.q, tgt.v, tgt.a, strict=True)
-            ]
-            v = [vi + ai * h for vi, ai in zip(tgt.v, tgt.a, strict=True)]
+            h_max = self.params.max_extrapolation_periods * self.compensation_dt
+            if h > h_max:
+                # Stale: hold where the extrapolation ended, with no feed-forward.
+                q = [
+                    qi + vi * h_max + 0.5 * ai * h_max * h_max
+                    for qi, vi, ai in zip(tgt.q, tgt.v, tgt.a, strict=True)
+                ]
+                v = [0.0] * len(q)
+                a = v
+            else:
+                q = [
+                    qi + vi * h + 0.5 * ai * h * h
+                    for qi, vi, ai in zip(tgt.q, tgt.v, tgt.a, strict=True)
+                ]
+                v = [vi + ai * h for vi, ai in zip(tgt.v, tgt.a, strict=True)]
+                a = list(tgt.a)
             if self.params.output == "proportional":
                 step = self._proportional_step(q, v)
             else:
-                step = self.trajectory.step(q, v, tgt.a)
+                step = self.trajectory.step(q, v, a)
         if not step.ok:
             self.trajectory_errors += 1
         self.last_step = step

@@ -48,6 +48,9 @@ from orion_daemon.records import ANGULAR_AXES, NavKind, NavSample
 from orion_daemon.schema import Invalid, check_positive
 
 N_AXES = 6
+#: Fixes an axis takes before its innovations estimate the fix noise (its start-up
+#: transient is not noise).
+NOISE_MATCH_AFTER = 4
 _TWO_PI = 2.0 * math.pi
 _IS_ANGLE = tuple(i in ANGULAR_AXES for i in range(N_AXES))
 
@@ -209,19 +212,32 @@ class KalmanParams:
     adapt_limit: float = 100.0
     #: Innovation gate: reject when y²/S exceeds this chi-square value (1 dof).
     gate_chi2: float = 25.0
+    #: Robust update: an innovation beyond ``huber_k`` σ (of S) is believed
+    #: with its variance scaled by ``|ν|/huber_k`` (Huber weight) instead of
+    #: in full; only past the gate is a fix refused. 0 disables.
+    huber_k: float = 3.0
+    #: Measurement-noise adaptation (covariance matching): EMA coefficient per
+    #: fix of each axis' estimate of its fix variance, ``E[y²] − P⁻``, from the
+    #: innovations clipped at ``noise_clip_chi2``·S so that outliers barely
+    #: move it. The configured σ is the starting value; the estimate stays
+    #: within [σ/``noise_range``, σ·``noise_range``]. 0 disables.
+    noise_alpha: float = 0.05
+    noise_clip_chi2: float = 9.0
+    noise_range: float = 30.0
     #: After this many consecutive gated fixes on an axis, accept and move it there.
     max_consecutive_outliers: int = 5
-    #: Restart an axis whose previous fix is older than this.
-    max_gap_s: float = 2.0
+    #: Restart an axis whose previous fix is older than this (a lost fix or two
+    #: at 1 Hz is not a gap: the covariance grows with the interval anyway).
+    max_gap_s: float = 5.0
     #: Never extrapolate further than this past an axis' last fix.
-    max_extrapolation_s: float = 3.0
+    max_extrapolation_s: float = 5.0
     #: Prior σ when an axis (re)starts, per axis unit: velocity, acceleration
     #: (ca), centre of motion (harmonic) and ω² ((rad/s)², harmonic).
     init_sigma_velocity: float = 0.3
     init_sigma_accel: float = 0.3
     init_sigma_centre: float = 0.3
     init_sigma_omega2: float = 1.0
-    min_fixes: int = 5
+    min_fixes: int = 3
     #: Nav-receive to command-effect latency and the prediction horizon, s.
     latency_s: float = 0.05
     horizon_s: float = 1.0
@@ -254,6 +270,14 @@ class KalmanParams:
             raise Invalid("adapt_limit", self.adapt_limit, "a factor >= 1")
         if not self.gate_chi2 >= 1.0:
             raise Invalid("gate_chi2", self.gate_chi2, "a chi-square threshold >= 1")
+        if not 0.0 <= self.huber_k <= math.sqrt(self.gate_chi2):
+            raise Invalid("huber_k", self.huber_k, "a threshold in [0, sqrt(gate_chi2)] σ")
+        if not 0.0 <= self.noise_alpha <= 1.0:
+            raise Invalid("noise_alpha", self.noise_alpha, "a value in [0, 1]")
+        if not self.noise_clip_chi2 >= 1.0:
+            raise Invalid("noise_clip_chi2", self.noise_clip_chi2, "a chi-square value >= 1")
+        if not self.noise_range >= 1.0:
+            raise Invalid("noise_range", self.noise_range, "a factor >= 1")
         if self.max_consecutive_outliers < 1:
             raise Invalid("max_consecutive_outliers", self.max_consecutive_outliers, "an int >= 1")
         check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
@@ -517,8 +541,10 @@ class _AxisFilter:
         self.t = t
         self.x = x
         self.P = P
-        self.rejects = 0
         if fix:
+            # Only an accepted position fix ends a run of refused ones: a DVL
+            # update in between says nothing about whether the position jumped.
+            self.rejects = 0
             self.n += 1
 
 
@@ -765,6 +791,13 @@ class KalmanPredictor:
         self._var_z = tuple(
             (p.sigma_angle_rad if _IS_ANGLE[i] else p.sigma_position_m) ** 2 for i in range(N_AXES)
         )
+        # Live estimate of each axis' fix variance (a property of the sensor:
+        # kept across axis restarts, not across reset()).
+        self._var_live = list(self._var_z)
+        self._var_bounds = tuple(
+            (v, v * p.noise_range**2) for v in self._var_z
+        )
+        self._last_y = [math.nan] * N_AXES  # previous innovation per axis (noise matching)
         self._var_dvl = p.sigma_velocity_mps**2
         self._prior = tuple(self._make_prior(i) for i in range(N_AXES))
         self._harmonic = p.model == "harmonic"
@@ -795,6 +828,33 @@ class KalmanPredictor:
 
     def reset(self) -> None:
         self._axes = self._make_axes()
+        self._var_live = list(self._var_z)
+        self._last_y = [math.nan] * N_AXES
+
+    def _match_noise(self, i: int, y: float, s: float, p00: float) -> float:
+        """Covariance matching of axis ``i``'s fix variance from consecutive innovations.
+
+        For white innovations ``E[(y_k − y_{k−1})²]/2 = E[y²] = P⁻ + R``. The
+        difference is used rather than ``y²`` itself because model error (motion
+        the filter does not capture) shows as slowly varying, correlated
+        innovations that cancel in the difference, while fix noise does not:
+        with ``y²`` a lagging filter would read its own lag as noise, believe
+        the fixes less and lag more. Clipped at ``noise_clip_chi2``·S so an
+        outlier barely moves the estimate.
+        """
+        p = self.params
+        var = self._var_live[i]
+        prev = self._last_y[i]
+        self._last_y[i] = y
+        if math.isnan(prev) or self._axes[i].n < NOISE_MATCH_AFTER:
+            # Not converged yet: the state's own uncertainty dominates the
+            # innovation, which then says little about the fixes.
+            return var
+        d2 = min(0.5 * (y - prev) ** 2, p.noise_clip_chi2 * s)
+        lo, hi = self._var_bounds[i]
+        var = min(max(var + p.noise_alpha * (max(d2 - p00, 0.0) - var), lo), hi)
+        self._var_live[i] = var
+        return var
 
     @property
     def stats(self) -> PredictorStats:
@@ -841,10 +901,17 @@ class KalmanPredictor:
             x, P = ax.propagated(t - ax.t)
             if _IS_ANGLE[i]:
                 z = _unwrap_near(z, x[0])
-            y, s = _innovation(x, P, 0, z, self._var_z[i])
-            gated = y * y > p.gate_chi2 * s
+            var = self._var_live[i]
+            y, s = _innovation(x, P, 0, z, var)
+            nis = y * y / s
+            gated = nis > p.gate_chi2
+            if p.noise_alpha > 0.0:
+                var = self._match_noise(i, y, s, P[0][0])
             if p.adapt_alpha > 0.0:
-                ax.adapt(min(y * y / s, p.gate_chi2), p.adapt_alpha, p.adapt_limit)
+                ax.adapt(min(nis, p.gate_chi2), p.adapt_alpha, p.adapt_limit)
+            if not gated and p.huber_k > 0.0 and nis > p.huber_k * p.huber_k:
+                # Huber: believe a large innovation less, in proportion to its size
+                s = P[0][0] + var * math.sqrt(nis) / p.huber_k
             if gated and ax.rejects < p.max_consecutive_outliers:
                 outlier = True
             plans.append((i, z, x, P, y, s, gated))
@@ -861,13 +928,14 @@ class KalmanPredictor:
                     st.reinitialised += 1
                     if _IS_ANGLE[i]:
                         z = _unwrap_near(z, ax.x[0])
-                ax.start(t, z, self._prior[i])
+                ax.start(t, z, (self._var_live[i], *self._prior[i][1:]))
+                self._last_y[i] = math.nan
                 continue
             if gated:
                 # a run of outliers long enough to be believed: the position jumped
                 st.reinitialised += 1
                 ax.x, ax.P = x, P
-                ax.shift(z, self._var_z[i])
+                ax.shift(z, self._var_live[i])
                 ax.commit(t, ax.x, ax.P, fix=True)
             else:
                 x, P = _correct(x, P, 0, y, s)
