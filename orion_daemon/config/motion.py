@@ -241,6 +241,11 @@ class CompensationParams:
     #: while a frozen target (predictor restarting, compensation task late)
     #: never drives a joint open-loop.
     max_extrapolation_periods: float = 2.0
+    #: COMP_SATURATED: the commanded tool pose misses the compensated target
+    #: by more than this (position, m, or orientation, rad). A solve held back
+    #: by the per-cycle rate bound by less is catching up, not saturated.
+    saturation_tolerance_m: float = 0.005
+    saturation_tolerance_rad: float = 0.0175
 
     def check(self) -> None:
         check_section("compensation", self)
@@ -253,6 +258,10 @@ class CompensationParams:
             raise Invalid("output", self.output, "one of 'ruckig', 'proportional'")
         if not self.proportional_kd >= 0.0:
             raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
+        check_positive("saturation_tolerance_m", self.saturation_tolerance_m, "a tolerance > 0 m")
+        check_positive(
+            "saturation_tolerance_rad", self.saturation_tolerance_rad, "a tolerance > 0 rad"
+        )
         if not 0.0 <= self.max_extrapolation_periods <= 10.0:
             raise Invalid(
                 "max_extrapolation_periods",

@@ -291,9 +291,10 @@ class Controller:
             result = self.kin.solve(goal, seed)
         self.last_ik = result
         self.ik_iterations.append(result.iterations)
-        if result.saturated:
+        saturated, converged = self._ik_flags(result)
+        if saturated:
             self.ik_saturated += 1
-        if not result.converged:
+        if not converged:
             self.ik_not_converged += 1
         self._q_seed = result.q
         v = a = (0.0,) * len(self.limits)
@@ -309,9 +310,23 @@ class Controller:
         t_target = now
         if self.prediction is not None and self._frozen_pred is None:
             t_target = self.prediction.t - self.predictor.lookahead_s
-        self.target = IkTarget(
-            t_target, tuple(result.q.tolist()), v, a, result.saturated, result.converged
+        self.target = IkTarget(t_target, tuple(result.q.tolist()), v, a, saturated, converged)
+
+    def _ik_flags(self, result: IkResult) -> tuple[bool, bool]:
+        """(saturated, converged) as the status bits report them.
+
+        Saturated: the solution misses the target by more than the stated
+        tolerances (``saturation_tolerance_m``/``_rad``): the commanded tool
+        pose is really not the compensated one. Not converged: the iteration
+        budget ran out while still improving; a solve that stopped at the
+        closest reachable pose (the rate bound or a joint limit) did finish.
+        """
+        p = self.params
+        saturated = (
+            result.position_error_m > p.saturation_tolerance_m
+            or result.orientation_error_rad > p.saturation_tolerance_rad
         )
+        return saturated, result.converged or result.saturated
 
     def _master_pose(self, master_q: FloatArray) -> pin.SE3:
         """FK of the master, recomputed only when the master moved (it often stands still)."""

@@ -1,0 +1,126 @@
+"""Compensation that never drives the arm open-loop and never jumps.
+
+Two failures seen on motion and sensors the shipped config was not tuned for:
+the output stage extrapolating a frozen target along its last feed-forward
+for as long as the target stayed frozen (seconds), and a restarting predictor
+switching the compensation without a fade. Both are reproduced here on the
+controller itself, with the shipped configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from orion_daemon.config.model import Config
+from orion_daemon.core.records import NavKind, NavSample
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.controller import Controller, IkTarget
+from orion_daemon.motion.kinematics import arm_kinematics
+from tests.harness import load_test_config
+
+Q0 = np.array([0.0, 0.5, -0.7, 0.0, 0.7, 0.0])  # the scenarios' working pose
+COMMAND_DT = 0.01
+COMP_DT = 0.02
+
+
+@pytest.fixture(scope="module")
+def cfg() -> Config:
+    return load_test_config()
+
+
+def make_controller(cfg: Config, **comp: object) -> Controller:
+    params = dataclasses.replace(cfg.compensation, **comp)  # type: ignore[arg-type]
+    params.check()
+    mount = cfg.arm.mount
+    return Controller(
+        arm_kinematics(cfg),
+        cfg.arm.joints,
+        pose6_to_se3((*mount.xyz, *mount.rpy)),
+        cfg.predictor,
+        params,
+        COMMAND_DT,
+        COMP_DT,
+    )
+
+
+@pytest.mark.parametrize("output", ["ruckig", "proportional"])
+def test_a_frozen_target_with_feedforward_is_not_followed_open_loop(
+    cfg: Config, output: str
+) -> None:
+    """A target that stops being refreshed (predictor restarting for 2.4 s) while
+    carrying a feed-forward velocity: the joints stop near it instead of running
+    on at that velocity for the whole 2.4 s (shoulder 0.1 rad/s: 0.24 rad)."""
+    ctl = make_controller(cfg, output=output)
+    ctl.reset_output(Q0, np.zeros(6))
+    v_ff = (0.0, 0.1, -0.1, 0.0, 0.1, 0.0)
+    ctl.target = IkTarget(0.0, tuple(Q0.tolist()), v_ff, (0.0,) * 6, False, True)
+    now = 0.0
+    steps = []
+    while now < 2.4:
+        now += COMMAND_DT
+        steps.append(ctl.output_tick(now))
+    h_max = ctl.params.max_extrapolation_periods * COMP_DT
+    hold = Q0 + np.array(v_ff) * h_max
+    # Open-loop it would have run 0.24 rad; bounded, no step ever gets further
+    # from the start than the held point plus the braking distance of the
+    # speed reached meanwhile, and the arm settles at the held point.
+    furthest = max(float(np.abs(np.array(s.q) - Q0).max()) for s in steps)
+    assert furthest < 0.02, furthest
+    assert float(np.abs(np.array(steps[-1].q) - hold).max()) < 2e-3
+    assert max(abs(v) for v in steps[-1].v) < 2e-3
+
+
+def vehicle(t: float) -> tuple[float, ...]:
+    """A 20 cm sway at 0.2 m/s peak with a little heave; no rotation."""
+    w = 1.0
+    return (0.2 * math.sin(w * t), 0.05 * math.sin(0.7 * w * t), 0.0, 0.0, 0.0, 0.0)
+
+
+def feed(ctl: Controller, t: float) -> None:
+    pose = vehicle(t)
+    ctl.nav_in(NavSample(t, NavKind.POSE, (0, 1, 2), pose[0:3]))
+    ctl.nav_in(NavSample(t, NavKind.POSE, (3, 4, 5), pose[3:6]))
+
+
+def test_a_predictor_restart_fades_the_compensation_instead_of_jumping(cfg: Config) -> None:
+    """The predictor restarts while navigation stays fresh (it forgets its
+    estimate and needs fixes again): the compensation fades out from the last
+    good prediction and back in; the arm target never jumps."""
+    ctl = make_controller(cfg)
+    fix_period = 0.2
+    next_fix = 0.0
+    now = 0.0
+    targets: list[tuple[float, np.ndarray]] = []
+    blends: list[float] = []
+    engaged = False
+    restarted = False
+    while now < 12.0:
+        if now >= next_fix - 1e-9:
+            feed(ctl, next_fix)
+            next_fix += fix_period
+        ctl.predictor_tick(now, nav_fresh=True)
+        if not engaged and now >= 2.0:
+            assert ctl.engage(now, Q0, np.zeros(6), hold=True)
+            engaged = True
+        if engaged and not restarted and now >= 6.0:
+            ctl.predictor.reset()  # an axis restart, for every axis at once
+            restarted = True
+        if engaged:
+            ctl.compensation_tick(now, Q0, nav_fresh=True)
+            assert ctl.target is not None
+            targets.append((now, np.array(ctl.target.q)))
+            blends.append(ctl.blend.value(now))
+        now = round(now + COMP_DT, 9)
+    after = [b for (t, _), b in zip(targets, blends, strict=True) if t > 6.0]
+    assert min(after) < 0.5  # it faded
+    assert blends[-1] == 1.0  # and came back
+    steps = [float(np.abs(b - a).max()) for (_, a), (_, b) in itertools.pairwise(targets)]
+    # The vehicle itself moves the target by up to ~3 mrad per 20 ms here; the
+    # restart (a 3 cm prediction step, 12 cm of motion missed while not ready)
+    # adds no step of its own.
+    assert max(steps) < 0.012, max(steps)
