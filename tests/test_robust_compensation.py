@@ -21,6 +21,7 @@ from orion_daemon.core.records import NavKind, NavSample
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.controller import Controller, IkTarget
 from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.motion.quality import AxisGain
 from tests.harness import load_test_config
 
 Q0 = np.array([0.0, 0.5, -0.7, 0.0, 0.7, 0.0])  # the scenarios' working pose
@@ -124,3 +125,31 @@ def test_a_predictor_restart_fades_the_compensation_instead_of_jumping(cfg: Conf
     # restart (a 3 cm prediction step, 12 cm of motion missed while not ready)
     # adds no step of its own.
     assert max(steps) < 0.012, max(steps)
+
+
+def pose_fix(t: float, x: float) -> NavSample:
+    return NavSample(t, NavKind.POSE, (0, 1, 2), (x, 0.0, 0.0))
+
+
+def test_trust_falls_towards_no_compensation_when_the_prediction_is_as_bad_as_the_motion() -> None:
+    """An axis whose prediction residual is as large as its motion is scaled down,
+    never past the break-even point, and only as fast as a fade allows."""
+    gain = AxisGain(window_s=10.0, margin=1.5, fade_s=1.0)
+    gain.anchor((0.0,) * 6)
+    for k in range(50):
+        gain.fix(pose_fix(0.2 * k, 0.1 * math.sin(0.2 * k)))  # x: 7 cm RMS of motion
+    nan = math.nan
+    gain.retarget([1e-6, nan, nan, nan, nan, nan])  # 1 mm residual: full trust
+    assert gain.target[0] == 1.0
+    d2 = 0.1**2 / 2
+    gain.retarget([d2, nan, nan, nan, nan, nan])  # residual as large as the motion
+    g = gain.target[0]
+    assert 0.5 <= g <= 0.8  # 1.5 · D²/(D² + R²) = 0.75 with the sample variance
+    # break-even: (1 − g)²·D² + g²·R² below D² (doing nothing)
+    assert (1 - g) ** 2 * d2 + g * g * d2 < d2
+    # axes never scored keep their trust
+    assert gain.target[1:] == (1.0,) * 5
+    # the value follows at no more than 1/fade_s per second
+    assert gain.value(10.0)[0] == 1.0
+    assert gain.value(10.1)[0] == pytest.approx(0.9)
+    assert gain.value(20.0)[0] == pytest.approx(g)

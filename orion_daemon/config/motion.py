@@ -210,6 +210,12 @@ class CompensationParams:
     feedforward_damping: float = 1e-3
     #: Sliding window of the live predictor residual, s.
     residual_window_s: float = 10.0
+    #: Per-axis trust in the prediction from its live residuals
+    #: (:mod:`orion_daemon.motion.quality`): an axis' compensated motion is
+    #: scaled by ``min(1, trust_margin·D²/(D² + R²))`` (D²: the axis' motion,
+    #: R²: its prediction residual); below 2 it never does worse than no
+    #: compensation when the error is independent of the motion. 0 disables.
+    trust_margin: float = 1.5
     #: A new navigation fix moves the prediction at once; the change is blended
     #: in over this time (quintic, continuous in position and velocity) so the
     #: arm target has no steps at the navigation rate. 0 disables.
@@ -252,6 +258,8 @@ class CompensationParams:
         if not self.feedforward_damping >= 0.0:
             raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
         check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
+        if not 0.0 <= self.trust_margin < 2.0:
+            raise Invalid("trust_margin", self.trust_margin, "a factor in [0, 2) (0: off)")
         if not self.prediction_smoothing_s >= 0.0:
             raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
         if self.output not in ("ruckig", "proportional"):

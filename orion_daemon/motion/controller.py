@@ -34,11 +34,18 @@ import pinocchio as pin
 
 from orion_daemon.config.limits import JointLimit
 from orion_daemon.config.motion import CompensationParams, PredictorConfig
-from orion_daemon.core.records import NavSample
-from orion_daemon.motion.compensation import Compensator, pose6_to_se3, smoothstep5
+from orion_daemon.core.records import NavKind, NavSample
+from orion_daemon.motion.compensation import (
+    Compensator,
+    pose6_to_se3,
+    se3_to_pose6,
+    smoothstep5,
+)
 from orion_daemon.motion.kinematics import ArmKinematics, IkResult, damped_pinv_apply
 from orion_daemon.motion.predict import Prediction, Predictor, make_predictor
+from orion_daemon.motion.predict.base import wrap_angle
 from orion_daemon.motion.predict.scorer import ResidualScorer
+from orion_daemon.motion.quality import AxisGain
 from orion_daemon.motion.trajectory import JointTrajectory, TrajectoryStep
 
 FloatArray = npt.NDArray[np.float64]
@@ -109,6 +116,8 @@ class Controller:
         self.predictor_cfg = predictor_cfg
         self.predictor: Predictor = make_predictor(predictor_cfg)
         self.scorer = ResidualScorer(params.residual_window_s)
+        self.gain = AxisGain(params.residual_window_s, params.trust_margin, params.fade_s)
+        self._gained: pin.SE3 | None = None  # the trust-scaled prediction last used
         self.compensator = Compensator(vehicleMarm)
         self._vmax = np.array([lim.velocity for lim in limits])
         self.compensation_dt = compensation_dt
@@ -150,10 +159,15 @@ class Controller:
     def predictor_tick(self, now: float, nav_fresh: bool) -> None:
         t_pred = now + self.predictor.lookahead_s
         before = self._published(t_pred) if self._nav and self.predictor.ready else None
+        fixes = False
         while self._nav:
             sample = self._nav.popleft()
             self.scorer.score(sample)
-            self.predictor.update(sample)
+            if self.predictor.update(sample) and sample.kind is NavKind.POSE:
+                self.gain.fix(sample)
+                fixes = True
+        if fixes and self.params.trust_margin > 0.0:
+            self.gain.retarget(self.scorer.robust_ms())
         if not (nav_fresh and self.predictor.ready):
             return
         raw = self.predictor.predict(t_pred)
@@ -201,6 +215,29 @@ class Controller:
             self.predictor.params = params  # type: ignore[attr-defined]
 
     # ------------------------------------------------------------- engagement
+    def _latch(self, latched: pin.SE3, vehicle: pin.SE3) -> None:
+        """Latch the compensation; the trust scaling counts motion from ``vehicle``."""
+        self.compensator.latch(latched)
+        self.gain.anchor(se3_to_pose6(vehicle))
+        self._gained = None
+
+    def _trusted(self, now: float, pred: pin.SE3) -> pin.SE3:
+        """The live prediction with each axis' motion since the latch scaled by its trust."""
+        self._gained = pred
+        if self.params.trust_margin <= 0.0 or self.prediction is None:
+            return pred
+        g = self.gain.value(now)
+        anchor = self.gain.anchor_pose
+        if anchor is None or min(g) >= 1.0:
+            return pred
+        pose = self.prediction.pose
+        scaled = [
+            a + gi * (wrap_angle(p - a) if i >= 3 else p - a)
+            for i, (p, a, gi) in enumerate(zip(pose, anchor, g, strict=True))
+        ]
+        self._gained = pose6_to_se3(scaled)
+        return self._gained
+
     def predicted_vehicle(self) -> pin.SE3 | None:
         if self._frozen_pred is not None:
             return self._frozen_pred
@@ -220,7 +257,7 @@ class Controller:
         if pred is None:
             return False
         self._frozen_pred = None
-        self.compensator.latch(pred)
+        self._latch(pred, pred)
         self.blend.set(1.0)
         self.nav_ok = True
         self._hold_pose = self.kin.fk(q_now) if hold else None
@@ -243,7 +280,7 @@ class Controller:
         pred = self.predicted_vehicle()
         if pred is None or not self.engaged:
             return False
-        self.compensator.latch(pred)
+        self._latch(pred, pred)
         return True
 
     def disengage(self) -> None:
@@ -270,6 +307,13 @@ class Controller:
             return
         self._track_navigation(now, nav_fresh and self._prediction_usable(now))
         pred = self.predicted_vehicle()
+        velocity: tuple[float, ...] = ()
+        accel: tuple[float, ...] = ()
+        if pred is not None and self._frozen_pred is None and self.prediction is not None:
+            pred = self._trusted(now, pred)
+            g = self.gain.value(now) if self.params.trust_margin > 0.0 else (1.0,) * 6
+            velocity = tuple(v * gi for v, gi in zip(self.prediction.velocity, g, strict=True))
+            accel = tuple(a * gi for a, gi in zip(self.prediction.accel, g, strict=True))
         if self._hold_pose is not None:
             reference = self._hold_pose
         elif master_q is not None:
@@ -301,8 +345,10 @@ class Controller:
         if self.params.feedforward:
             if self._hold_pose is not None:
                 master_v = None  # holding: the master's motion is not followed
-            if pred is not None and s > 0.0 and self.prediction:
-                v, a = self._feedforward(pred, reference, s, result.q, goal, master_q, master_v)
+            if pred is not None and s > 0.0 and velocity:
+                v, a = self._feedforward(
+                    pred, velocity, accel, reference, s, result.q, goal, master_q, master_v
+                )
             elif master_v is not None:
                 v = tuple(master_v.tolist())  # target == master: joint for joint
         # The target belongs to the instant its prediction was made for (the
@@ -354,21 +400,22 @@ class Controller:
             # Navigation lost (or the predictor restarting): keep the last
             # prediction and fade the correction out.
             self.nav_ok = False
-            self._frozen_pred = self.predicted_vehicle()
+            gained = self._gained
+            self._frozen_pred = gained if gained is not None else self.predicted_vehicle()
             self.blend.fade_to(0.0, now, self.params.fade_s)
         elif not self.nav_ok and nav_fresh and self.prediction is not None:
             self.nav_ok = True
             pred = pose6_to_se3(self.prediction.pose)
             s = self.blend.value(now)
             if s <= 0.0 or self._frozen_pred is None:
-                self.compensator.latch(pred)  # zero offset now, fade back in
+                self._latch(pred, pred)  # zero offset now, fade back in
                 self.blend.set(0.0)
             else:
                 # Fade-out incomplete: latch so the new correction equals the one in
                 # use (C_new(pred) == C_old^s), then fade from there.
                 current = self.compensator.target(self._frozen_pred, pin.SE3.Identity(), s)
                 vMa = self.compensator.vehicleMarm
-                self.compensator.latch(pred * vMa * current * vMa.inverse())
+                self._latch(pred * vMa * current * vMa.inverse(), pred)
                 self.blend.set(1.0)
             self._frozen_pred = None
             self.blend.fade_to(1.0, now, self.params.fade_s)
@@ -376,6 +423,8 @@ class Controller:
     def _feedforward(
         self,
         pred: pin.SE3,
+        velocity: tuple[float, ...],
+        accel_rate: tuple[float, ...],
         reference: pin.SE3,
         s: float,
         q: FloatArray,
@@ -383,10 +432,7 @@ class Controller:
         master_q: FloatArray | None,
         master_v: FloatArray | None,
     ) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        assert self.prediction is not None
-        twist = self.compensator.target_twist(
-            pred, self.prediction.velocity, reference, s, target=goal
-        )
+        twist = self.compensator.target_twist(pred, velocity, reference, s, target=goal)
         if master_v is not None and master_q is not None:
             # The master tool's own twist, carried through the (momentarily
             # constant) correction: target = C·master, so v_t = R_C·v_m, ω_t = R_C·ω_m.
@@ -402,7 +448,7 @@ class Controller:
         # The twist is linear in the vehicle rate (for a constant master pose), so the
         # same map applied to the predicted acceleration gives the target's
         # acceleration up to the (small) quadratic terms.
-        accel = self.compensator.target_twist(pred, self.prediction.accel, reference, s)
+        accel = self.compensator.target_twist(pred, accel_rate, reference, s)
         both = damped_pinv_apply(J, np.column_stack((twist, accel)), damping)
         return tuple(both[:, 0].tolist()), tuple(both[:, 1].tolist())
 

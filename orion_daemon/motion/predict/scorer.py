@@ -117,6 +117,22 @@ class ResidualScorer:
             out.append(math.sqrt(sum(r * r for r in rs) / len(rs)) if rs else math.nan)
         return tuple(out)
 
+    def robust_ms(self) -> tuple[float, ...]:
+        """Mean square residual per axis over the window, residuals beyond six
+        times the median magnitude (≈ 4σ of a normal) left out: an outlier fix
+        says nothing about the prediction, a drift shows in many residuals.
+        ``nan`` for an axis with none."""
+        out = []
+        for i in range(N_AXES):
+            rs = sorted(abs(r) for r in self._in_window(i))
+            if not rs:
+                out.append(math.nan)
+                continue
+            cut = 6.0 * rs[len(rs) // 2]
+            kept = [r for r in rs if r <= cut]
+            out.append(sum(r * r for r in kept) / len(kept))
+        return tuple(out)
+
     def count(self) -> tuple[int, ...]:
         """Residuals per pose axis in the window."""
         return tuple(len(self._in_window(i)) for i in range(N_AXES))
