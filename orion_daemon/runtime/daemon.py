@@ -39,18 +39,19 @@ from orion_daemon.motion.trajectory import TrajectoryStep
 from orion_daemon.runtime.clock import Clock
 from orion_daemon.runtime.notify import SystemdNotifier, WatchdogGate
 from orion_daemon.runtime.params import ParamRegistry, Tunable
-from orion_daemon.runtime.timing import TaskTiming, run_periodic
+from orion_daemon.runtime.timing import GcPauses, TaskTiming, run_periodic
 
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "master": ("master_a", "master_b", "master_aux"),
     "feedback": ("feedback_a", "feedback_b", "feedback_aux"),
     "nav": ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity"),
 }
-AGE_SATURATION_S = 2.55
+STAGGER_S = 20e-6  # between the deadlines of consecutive tasks (Daemon.phases)
+AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
 #: Margin walk steps per status tick: each is two Jacobians, a few FKs and 6×6
 #: solves; the twelve walks take some 10-30 steps each, so a complete margin is
 #: rebuilt every few seconds at the 10 Hz status rate (the vehicle's drift is slow).
-MARGIN_STEPS_PER_TICK = 6  # what the heartbeat's 8-bit age field can carry
+MARGIN_STEPS_PER_TICK = 6
 
 
 class _Shutdown(Exception):
@@ -75,8 +76,10 @@ class Daemon:
         buses: Mapping[str, BusConfig] | None = None,
         log: Any = None,
         notifier: SystemdNotifier | None = None,
+        stagger: bool = False,
     ) -> None:
         self.cfg = cfg
+        self.stagger = stagger
         self.clock = clock
         self.log = log or structlog.get_logger("orion.daemon")
         self.codec = Codec.from_config(cfg)
@@ -130,6 +133,7 @@ class Daemon:
             "command": TaskTiming("command", 1.0 / cfg.tasks.command_hz),
             "status": TaskTiming("status", 1.0 / cfg.tasks.status_hz),
         }
+        self.gc_pauses = GcPauses()
         self.nav_samples = 0
         self.started = False
         self.kin = arm_kinematics(cfg)
@@ -438,6 +442,7 @@ class Daemon:
             "watchdog_pings": self.watchdog.pings,
             **{name: source() for name, source in self.snapshot_sources.items()},
             "tasks": {name: t.summary() for name, t in self.timing.items()},
+            "gc": self.gc_pauses.summary(),
         }
 
     # ------------------------------------------------------------ modes
@@ -560,6 +565,25 @@ class Daemon:
             "status": self.status_tick,
         }
 
+    def phases(self) -> dict[str, float]:
+        """Offset of each task's deadlines from the shared origin, seconds.
+
+        Staggered (the real daemon): the tasks fall due a few microseconds
+        apart, command first, then predictor, compensation (it reads the fresh
+        prediction) and status. Ties between equal deadlines are broken by the
+        loop's timer heap in no particular order, so with equal deadlines a
+        command tick could wait behind the IK solve; microsecond offsets fix
+        the order and still let one wake-up serve them all (offsets of a
+        fraction of the period cost a wake-up per task: with no inputs, at
+        SCHED_FIFO, 10 s from /proc on a busy 2-core machine, 1.8-1.9 % of one
+        core against 2.2-2.7 %; ``tools/bench_realtime.py`` prints it as
+        ``no_inputs``). Unstaggered (virtual time, where a
+        tick takes no time, and replay, which counts ``k·period`` from the
+        origin) every task falls due at ``k·period``.
+        """
+        order = ("command", "predictor", "compensation", "status")
+        return {name: (i * STAGGER_S if self.stagger else 0.0) for i, name in enumerate(order)}
+
     def _register_params(self) -> None:
         """Every tunable of the config's table, read from and applied to the live sections.
 
@@ -625,6 +649,7 @@ class Daemon:
         if receive:
             self.edge.start(asyncio.get_running_loop())
         self.started = True
+        self.gc_pauses.install()
         # Config valid (we were built from it), every bus open and receiving.
         self.notifier.ready(f"mode {self.mode.name.lower()}")
         self.log.info(
@@ -633,15 +658,21 @@ class Daemon:
             buses={n: f"{b.interface}:{b.channel}" for n, b in self.edge.bus_configs.items()},
         )
         try:
+            origin = self.clock.now()
+            phases = self.phases()
             async with asyncio.TaskGroup() as tg:
                 for name, tick in self.tasks().items():
-                    tg.create_task(run_periodic(self.clock, self.timing[name], tick), name=name)
+                    periodic = run_periodic(
+                        self.clock, self.timing[name], tick, origin=origin, phase_s=phases[name]
+                    )
+                    tg.create_task(periodic, name=name)
                 for service in services:
                     tg.create_task(service())
                 tg.create_task(self._wait_stop(stop), name="stop")
         except* _Shutdown:
             pass
         finally:
+            self.gc_pauses.remove()
             self.shutdown()
 
     async def _wait_stop(self, stop: asyncio.Event) -> None:
