@@ -447,28 +447,38 @@ def _make_record(role: str, v: list[float], counter: int, t: float) -> Record:
 class CounterCheck:
     """Alive-counter supervision per frame ID (E2E style).
 
-    A frame whose counter equals the previous one is a repeat (stale data); one
-    that jumps by more than one is a skip (lost frames): both are rejected, and
-    a skip resynchronises on the new value so that only one frame is lost. After
-    ``resync_s`` without a frame of that ID any counter is accepted.
+    A frame whose counter equals the previous one is a repeat (a stuck sender:
+    stale data); one that jumps by more than one is a skip (lost frames): both
+    are rejected, and a skip resynchronises on the new value so that only one
+    frame is lost.
+
+    Only a *silence* of more than ``resync_s`` (no frame of that ID at all,
+    repeats included) lets any counter through again (the sender restarted).
+    The silence is timed from the last frame that reached the check, not from
+    the last accepted one: a sender replaying one frame forever is rejected
+    forever, and the stream goes stale after its timeout like a silent one.
     """
 
     def __init__(self, resync_s: Mapping[int, float]) -> None:
         self._resync_s = dict(resync_s)
-        self._last: dict[int, tuple[int, float]] = {}
+        self._last: dict[int, int] = {}  # frame ID -> last counter value taken as current
+        self._seen: dict[int, float] = {}  # frame ID -> time of the last frame checked
 
     def check(self, frame_id: int, counter: int, t: float) -> Reason | None:
         prev = self._last.get(frame_id)
-        if prev is None or t - prev[1] > self._resync_s.get(frame_id, math.inf):
-            self._last[frame_id] = (counter, t)
+        seen = self._seen.get(frame_id)
+        self._seen[frame_id] = t
+        if prev is None or seen is None or t - seen > self._resync_s.get(frame_id, math.inf):
+            self._last[frame_id] = counter
             return None
-        step = (counter - prev[0]) % COUNTER_MODULO
+        step = (counter - prev) % COUNTER_MODULO
         if step == 0:
             return Reason.COUNTER_REPEAT
-        self._last[frame_id] = (counter, t)
+        self._last[frame_id] = counter
         if step != 1:
             return Reason.COUNTER_SKIP
         return None
 
     def reset(self) -> None:
         self._last.clear()
+        self._seen.clear()

@@ -160,6 +160,25 @@ def test_counter_check_repeat_skip_resync() -> None:
     assert cc.check(0x110, 7, 0.50) is None  # after a silence longer than resync: any counter
 
 
+def test_counter_check_a_stuck_sender_is_rejected_for_ever() -> None:
+    """Repeats keep the silence clock running: no resync window ever opens for them."""
+    cc = CounterCheck({0x110: 0.1})
+    assert cc.check(0x110, 3, 0.0) is None
+    repeats = [cc.check(0x110, 3, 0.01 * k) for k in range(1, 301)]  # 3 s at 100 Hz
+    assert repeats == [Reason.COUNTER_REPEAT] * 300
+    # The sender comes back counting: accepted at once, no silence needed.
+    assert cc.check(0x110, 4, 3.02) is None
+
+
+def test_counter_check_skips_keep_the_silence_clock_running() -> None:
+    cc = CounterCheck({0x110: 0.1})
+    assert cc.check(0x110, 0, 0.0) is None
+    # Garbage counters every 10 ms: each is a skip (it resynchronises) or a repeat, never
+    # a resync after the window, since frames keep arriving.
+    results = [cc.check(0x110, (5 * k) % 16, 0.01 * k) for k in range(1, 100)]
+    assert None not in results
+
+
 def test_encode_clamps_into_dbc_range() -> None:
     fid, payload = CODEC.encode("command_a", [5.0, 0.0, 0.0, 0.0], 0)
     rec = CODEC.decode(fid, payload, 0)
