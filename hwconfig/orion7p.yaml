@@ -29,7 +29,9 @@ can:
     nav: {interface: socketcan, channel: can1, bitrate: 500000}
   master:   {bus: arm, period_s: 0.01, timeout_s: 0.1}
   feedback: {bus: arm, period_s: 0.01, timeout_s: 0.1}
-  nav:      {bus: nav, period_s: 0.2,  timeout_s: 1.0}
+  # The DVL (NAV_VELOCITY) is not fitted on every vehicle: its absence is
+  # reported, but navigation stays usable on position and attitude.
+  nav:      {bus: nav, period_s: 0.2,  timeout_s: 1.0, optional_frames: [NAV_VELOCITY]}
   command:  {bus: arm}
   status:   {bus: arm}
   reject_log_interval_s: 5.0

@@ -8,6 +8,14 @@ typed records to a sink. Rejections are counted per reason and logged at a
 limited rate; nothing raised by a bad frame or a bus error reaches the loop,
 and a Notifier whose receive thread died is restarted.
 
+Bus faults are states, not just counts: a bus whose link is down (receive or
+send fails with ENETDOWN/ENODEV/ENXIO), whose controller reports bus-off or
+error-passive (SocketCAN error frames), is in :attr:`CanEdge.bus_faults`
+until it works again (a frame received or sent, or the controller reporting
+"restarted"/"active"); a bus on which a send failed (link down, TX buffer
+full: ENOBUFS) is in :attr:`CanEdge.tx_faults` until a send succeeds. Each
+state change is logged once, as a JSON event with the errno.
+
 In virtual time (tests, the in-process simulator) a bus must not deliver from
 a thread, so :meth:`CanEdge.pump` drains every bus synchronously instead; the
 virtual clock calls it each time the loop settles.
@@ -23,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import dataclasses
+import errno
 import time
 from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -103,6 +112,54 @@ def drain_buses(
     return n
 
 
+# SocketCAN error-frame classes (linux/can/error.h): the ID bits, and byte 1 for
+# the controller state.
+CAN_ERR_CRTL = 0x004
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+#: Errnos that mean the link itself is gone, not just one frame.
+LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF})
+
+
+def error_number(exc: BaseException) -> int | None:
+    """The errno behind a python-can error (python-can carries it as ``error_code``)."""
+    for e in (exc, exc.__cause__):
+        if e is None:
+            continue
+        code = getattr(e, "error_code", None) or getattr(e, "errno", None)
+        if isinstance(code, int):
+            return code
+    if "buffer full" in str(exc).lower():
+        # python-can's socketcan send(timeout=0) found the socket not writable:
+        # the kernel's TX queue is full, what a send() would report as ENOBUFS.
+        return errno.ENOBUFS
+    return None
+
+
+def _errno_name(code: int | None) -> str | None:
+    return None if code is None else errno.errorcode.get(code, str(code))
+
+
+class _GuardedNotifier(can.Notifier):
+    """python-can's Notifier, with its event-loop receive path made failure-proof.
+
+    On a bus with a descriptor the Notifier reads from ``loop.add_reader``'s
+    callback, which lets a receive error (``OSError: [Errno 100] Network is
+    down`` when the link goes down) escape into the event loop: asyncio prints
+    it as a traceback on stderr and nobody counts it. Here the error goes to
+    the listeners' ``on_error`` like the thread path's does.
+    """
+
+    def _on_message_available(self, bus: can.BusABC) -> None:
+        try:
+            super()._on_message_available(bus)
+        except Exception as exc:  # every receive failure is a bus state, never a crash
+            self._on_error(exc)
+
+
 class _Listener(can.Listener):
     def __init__(self, edge: CanEdge, bus: str) -> None:
         self._edge = edge
@@ -147,6 +204,11 @@ class CanEdge:
         self._notifiers: dict[str, can.Notifier] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self.stats = EdgeStats()
+        #: bus -> what is wrong with it (errno name or controller state), while it lasts.
+        self.bus_faults: dict[str, str] = {}
+        #: bus -> errno name of the failing send, until a send on it succeeds.
+        self.tx_faults: dict[str, str] = {}
+        self._tx_failed_since: collections.Counter[str] = collections.Counter()
 
     # --------------------------------------------------------------- lifecycle
     def open(self) -> None:
@@ -161,7 +223,7 @@ class CanEdge:
 
     def _start_notifier(self, name: str) -> None:
         assert self._loop is not None
-        self._notifiers[name] = can.Notifier(
+        self._notifiers[name] = _GuardedNotifier(
             self._buses[name], [_Listener(self, name)], timeout=0.1, loop=self._loop
         )
 
@@ -213,6 +275,11 @@ class CanEdge:
         """Decode one received frame and pass the record on; never raises."""
         self.stats.received += 1
         try:
+            if msg.is_error_frame:
+                self._controller_state(bus, msg)
+            elif self.bus_faults.get(bus, "error_passive") != "error_passive":
+                # An error-passive controller still receives; anything else is over.
+                self._bus_recovered(bus, "frame received")
             result = self._decode(bus, msg)
             if isinstance(result, Rejected):
                 self._reject(bus, result)
@@ -255,8 +322,37 @@ class CanEdge:
         )
 
     def note_bus_error(self, bus: str, exc: BaseException) -> None:
+        """A receive failed: the bus is in fault until it carries a frame again."""
         self.stats.bus_errors += 1
-        self._log.warning("can_bus_error", bus=bus, error=str(exc))
+        code = error_number(exc)
+        self._bus_fault(bus, _errno_name(code) or "receive_error", code, str(exc))
+
+    def _bus_fault(self, bus: str, what: str, code: int | None, error: str) -> None:
+        if bus in self.bus_faults:
+            return
+        self.bus_faults[bus] = what
+        self._log.warning(
+            "can_bus_fault", bus=bus, fault=what, errno=code, errno_name=_errno_name(code),
+            error=error,
+        )  # fmt: skip
+
+    def _bus_recovered(self, bus: str, how: str) -> None:
+        what = self.bus_faults.pop(bus, None)
+        if what is not None:
+            self._log.info("can_bus_recovered", bus=bus, fault=what, by=how)
+
+    def _controller_state(self, bus: str, msg: can.Message) -> None:
+        """SocketCAN error frames: bus-off and error-passive are faults while they last."""
+        cls = int(msg.arbitration_id)
+        state = msg.data[1] if len(msg.data) > 1 else 0
+        if cls & CAN_ERR_BUSOFF:
+            self.stats.bus_errors += 1
+            self._bus_fault(bus, "bus_off", None, "controller is bus-off")
+        elif cls & CAN_ERR_CRTL and state & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
+            self.stats.bus_errors += 1
+            self._bus_fault(bus, "error_passive", None, "controller is error-passive")
+        elif cls & CAN_ERR_RESTARTED or (cls & CAN_ERR_CRTL and state & CAN_ERR_CRTL_ACTIVE):
+            self._bus_recovered(bus, "controller active again")
 
     # -------------------------------------------------------------------- send
     def send(self, bus: str, frame_id: int, data: bytes) -> bool:
@@ -264,18 +360,27 @@ class CanEdge:
         msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
         try:
             self._buses[bus].send(msg, timeout=0)
-        except Exception as exc:  # tx queue full, bus down: count it, keep running
+        except Exception as exc:  # tx queue full, bus down: a state, counted, never raised
             self.stats.tx_errors += 1
-            if self.stats.tx_errors in (1, 10, 100) or self.stats.tx_errors % 1000 == 0:
+            self._tx_failed_since[bus] += 1
+            code = error_number(exc)
+            name = _errno_name(code) or "send_error"
+            if bus not in self.tx_faults:
+                self.tx_faults[bus] = name
                 self._log.warning(
-                    "can_send_failed",
-                    bus=bus,
-                    frame_id=f"{frame_id:#x}",
-                    error=str(exc),
-                    total=self.stats.tx_errors,
-                )
+                    "can_tx_fault", bus=bus, frame_id=f"{frame_id:#x}", errno=code,
+                    errno_name=_errno_name(code), error=str(exc),
+                )  # fmt: skip
+            if code in LINK_ERRNOS:
+                self._bus_fault(bus, name, code, str(exc))
             return False
         self.stats.sent += 1
+        if bus in self.tx_faults:
+            what = self.tx_faults.pop(bus)
+            failed = self._tx_failed_since.pop(bus, 0)
+            self._log.info("can_tx_recovered", bus=bus, fault=what, frames_failed=failed)
+        if bus in self.bus_faults and self.bus_faults[bus] not in ("bus_off", "error_passive"):
+            self._bus_recovered(bus, "frame sent")
         return True
 
 

@@ -47,6 +47,10 @@ class InputStream:
     bus: str
     period_s: float
     timeout_s: float
+    #: DBC names of frames of this stream a site may not send (a DVL that is not
+    #: fitted: NAV_VELOCITY). Each still has its own age and counter check, and is
+    #: reported when missing, but the stream's freshness needs only the others.
+    optional_frames: tuple[str, ...] = ()
 
     def check(self) -> None:
         check_positive("period_s", self.period_s, "a frame period > 0 s")
@@ -114,6 +118,16 @@ class CanConfig:
             bus = getattr(self, stream).bus
             if bus not in self.buses:
                 raise Invalid(f"{stream}.bus", bus, "one of the buses: " + ", ".join(self.buses))
+        names = self.frames.roles()
+        for stream in ("master", "feedback", "nav"):
+            own = [n for role, n in names.items() if role.split("_", 1)[0] == stream]
+            for i, name in enumerate(getattr(self, stream).optional_frames):
+                if name not in own:
+                    raise Invalid(
+                        f"{stream}.optional_frames[{i}]", name, "one of " + ", ".join(own)
+                    )
+            if set(own) <= set(getattr(self, stream).optional_frames):
+                raise Invalid(f"{stream}.optional_frames", own, "at least one required frame")
         for name, can_id in self.frame_ids.items():
             if not 0 <= can_id <= 0x7FF:
                 raise Invalid(f"frame_ids.{name}", can_id, "an 11-bit CAN ID (0..0x7FF)")
@@ -201,12 +215,36 @@ class ControlConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class DeadmanConfig:
+    """The operator-present (enable) switch on the master arm, MASTER_AUX.Deadman.
+
+    Released: the arm comes to a planned stop and holds, in every mode (see
+    docs/can-frames.md, "The deadman").
+    """
+
+    #: The site wires a deadman into MASTER_AUX.Deadman. False: the signal is
+    #: ignored and the arm moves whenever the master stream is fresh.
+    wired: bool = True
+    #: The signal level (0 or 1) that means pressed (operator present).
+    pressed_level: int = 1
+
+    def check(self) -> None:
+        if self.pressed_level not in (0, 1):
+            raise Invalid("pressed_level", self.pressed_level, "0 or 1")
+
+    def pressed(self, level: bool) -> bool:
+        """Is the switch pressed, given the decoded signal level?"""
+        return not self.wired or int(level) == self.pressed_level
+
+
+@dataclass(frozen=True, slots=True)
 class OperatorConfig:
     """What the operator's master-arm switches may do."""
 
     #: The master's CompRequest switch engages compensation (rising edge) and
     #: returns to bypass (falling edge). Off: only orionctl changes the mode.
     comp_switch: bool = False
+    deadman: DeadmanConfig = field(default_factory=DeadmanConfig)
 
 
 @dataclass(frozen=True, slots=True)

@@ -475,9 +475,13 @@ class Controller:
             v = [vi + k * (d - d0) for vi, d, d0 in zip(v, delta, previous, strict=True)]
         return self.trajectory.step_velocity(v)
 
-    def track(self, q: FloatArray) -> TrajectoryStep:
-        """One step towards a joint target at rest (compensated -> bypass return)."""
-        step = self.trajectory.step(list(q))
+    def track(self, q: FloatArray, v: FloatArray | None = None) -> TrajectoryStep:
+        """One step towards a joint target (the master, joined on return to bypass).
+
+        With ``v`` (the master's joint velocity) the output arrives on a moving
+        master moving with it, so the hand-over to passthrough has no step.
+        """
+        step = self.trajectory.step(list(q), None if v is None else list(v))
         if not step.ok:
             self.trajectory_errors += 1
         self.last_step = step

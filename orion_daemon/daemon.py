@@ -4,12 +4,26 @@ All control work happens on the asyncio loop thread: record callbacks from the
 CAN edge and periodic tasks on the injected clock. State is shared by
 latest-value handoff (plain attributes written by one task, read by another);
 there are no queues that can grow and no locks held across awaits.
+
+Safety rules kept here (docs/can-frames.md has the operator's view):
+
+* Freshness is per frame ID: a stream is fresh only while every one of its
+  frames is younger than the stream's timeout; only accepted frames refresh
+  (a repeated alive counter is rejected by the codec and refreshes nothing).
+* The command frames of one output set share one alive counter.
+* Every degraded path is a planned motion: a stale master, a released
+  deadman, a command TX outage and a stop request bring the command to rest
+  through the jerk-limited stage and hold it; every recovery (master fresh
+  again, deadman pressed, TX back) joins the master through the same stage.
+  The only raw path is bypass passthrough while the master stream is
+  continuous, as on the stock arm.
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
+import math
 from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +33,7 @@ import structlog
 
 from orion_daemon.canbus import CanEdge
 from orion_daemon.clock import Clock
-from orion_daemon.codec import Codec, CounterCheck
+from orion_daemon.codec import COUNTER_MODULO, Codec, CounterCheck
 from orion_daemon.compensation import pose6_to_se3
 from orion_daemon.config import BusConfig, Config
 from orion_daemon.controller import Controller
@@ -32,11 +46,12 @@ from orion_daemon.records import (
     ArmFeedbackHalf,
     MasterArmHalf,
     MasterAux,
+    NavKind,
     NavSample,
     Record,
 )
 from orion_daemon.timing import TaskTiming, run_periodic
-from orion_daemon.trajectory import TrajectoryStep
+from orion_daemon.trajectory import STOPPED, TrajectoryStep
 
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "master": ("master_a", "master_b", "master_aux"),
@@ -44,6 +59,14 @@ INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "nav": ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity"),
 }
 AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
+COMMAND_ROLES = ("command_a", "command_b", "command_aux")
+#: A stop request (SIGTERM/SIGINT) waits at most this long for the planned stop to
+#: reach rest before the buses close; the longest stop the shipped limits allow
+#: (full speed to rest, v/a + a/j) is 0.51 s.
+EXIT_STOP_MAX_S = 1.5
+#: Bypass join: joint speed per rad of error on top of the master's own speed, 1/s.
+JOIN_GAIN_PER_S = 4.0
+COUNTER_LAST = COUNTER_MODULO - 1  # the first set sent carries counter 0
 
 
 class _Shutdown(Exception):
@@ -76,6 +99,13 @@ class Daemon:
         self.limits = cfg.arm.joints
         streams = {"master": cfg.can.master, "feedback": cfg.can.feedback, "nav": cfg.can.nav}
         self.timeouts = {name: s.timeout_s for name, s in streams.items()}
+        #: The frames each stream's freshness needs (all but its optional ones).
+        self.required = {
+            stream: tuple(
+                r for r in roles if self.codec.specs[r].name not in streams[stream].optional_frames
+            )
+            for stream, roles in INPUT_ROLES.items()
+        }
         resync = {
             self.codec.frame_id(role): self.timeouts[stream]
             for stream, roles in INPUT_ROLES.items()
@@ -95,18 +125,31 @@ class Daemon:
             log=self.log.bind(component="can"),
         )
         self.mode = INITIAL_MODE
-        # Latest inputs (None until first received).
-        self.last_input_t: dict[str, float | None] = {"master": None, "feedback": None, "nav": None}
+        # Time of the last accepted frame of each input role (None until received).
+        self.frame_t: dict[str, float | None] = {
+            role: None for roles in INPUT_ROLES.values() for role in roles
+        }
         self.master_q: list[float | None] = [None] * 6
         self.master_jaw: float | None = None
         self.master_comp_request = False
         self.feedback_q: list[float | None] = [None] * 6
         self.feedback_jaw: float | None = None
         self.arm_fault = 0
+        self.deadman = cfg.operator.deadman
+        # Unknown until the first MASTER_AUX: a wired deadman counts as released.
+        self.deadman_pressed = not self.deadman.wired
         # What was last commanded (None until a position source exists).
         self.command_q: list[float] | None = None
         self.command_jaw: float | None = None
-        self._tx_counter: dict[str, int] = {"command_a": 0, "command_b": 0, "command_aux": 0}
+        # Per joint, the last value that went out on the bus (what the arm holds).
+        self._delivered: list[float | None] = [None] * 6
+        self.tx_outage = False  # a command frame failed to go out: hold what was delivered
+        # One alive counter per output set (A, B, AUX of one tick or one master cycle).
+        self._set_counter = COUNTER_LAST
+        self._set_roles: set[str] = set(COMMAND_ROLES)  # closed: the next send opens a set
+        self._set_t = -math.inf
+        self._set_gap_s = cfg.can.master.period_s / 2.0
+        self._passthrough_t = -math.inf  # last bypass passthrough send
         self._status_counter = 0
         # Counters and per-beat condition bits.
         self.clamp_count = [0] * 6
@@ -133,12 +176,18 @@ class Daemon:
             1.0 / cfg.tasks.command_hz,
             1.0 / cfg.tasks.compensation_hz,
         )
-        # compensated -> bypass: converging on the master before passing it through.
+        # Bypass has three states: passthrough (raw, master frames as they arrive),
+        # returning (joining the master through the jerk-limited stage) and
+        # holding (planned stop, then hold: master stale, deadman released, TX outage).
         self.returning = False
+        self.bypass_hold = True  # nothing usable yet
+        self._exit_t: float | None = None  # set when a stop was requested
+        self._exit_done = asyncio.Event()
         self._master_prev: tuple[float, np.ndarray] | None = None  # (t, q) for a velocity
         self._master_vel = np.zeros(6)
         self._trajectory_errors_at_beat = 0
         self._bus_errors_at_beat = 0
+        self._tx_errors_at_beat = 0
         self._params = ParamRegistry()
         self._register_params()
         # systemd: READY once running, STATUS on mode changes, WATCHDOG only from
@@ -148,38 +197,64 @@ class Daemon:
         self.snapshot_sources: dict[str, Callable[[], dict[str, Any]]] = {}
 
     # ------------------------------------------------------------ inputs
-    def age(self, stream: str, now: float | None = None) -> float | None:
-        t = self.last_input_t[stream]
+    def frame_age(self, role: str, now: float | None = None) -> float | None:
+        t = self.frame_t[role]
         if t is None:
             return None
         return (self.clock.now() if now is None else now) - t
+
+    def age(self, stream: str, now: float | None = None) -> float | None:
+        """Age of the stream's stalest required frame ID (None if one was never received)."""
+        ts = [self.frame_t[role] for role in self.required[stream]]
+        if any(t is None for t in ts):
+            return None
+        oldest = min(t for t in ts if t is not None)
+        return (self.clock.now() if now is None else now) - oldest
 
     def stale(self, stream: str, now: float | None = None) -> bool:
         a = self.age(stream, now)
         return a is None or a > self.timeouts[stream]
 
+    def stale_frames(self, now: float | None = None) -> list[str]:
+        """DBC names of the input frames missing (older than their stream's timeout)."""
+        now = self.clock.now() if now is None else now
+        out = []
+        for stream, roles in INPUT_ROLES.items():
+            for role in roles:
+                a = self.frame_age(role, now)
+                if a is None or a > self.timeouts[stream]:
+                    out.append(self.codec.specs[role].name)
+        return out
+
     def on_record(self, rec: Record) -> None:
         """Sink for the CAN edge: called on the loop thread for every accepted frame."""
         if isinstance(rec, MasterArmHalf):
-            self.last_input_t["master"] = rec.t
+            self.frame_t["master_a" if rec.first_joint == 0 else "master_b"] = rec.t
             self.master_q[rec.first_joint : rec.first_joint + 3] = rec.q
             if rec.first_joint == 3:
                 self._note_master_velocity(rec.t)
-            if self.mode == Mode.BYPASS and not self.returning:
-                self._bypass_joints(rec.first_joint, rec.q)
+            if self._passthrough(rec.t):
+                self._bypass_joints(rec.first_joint, rec.q, rec.t)
         elif isinstance(rec, MasterAux):
-            self.last_input_t["master"] = rec.t
+            self.frame_t["master_aux"] = rec.t
             self.master_jaw = rec.jaw
+            pressed = self.deadman.pressed(rec.deadman)
+            if pressed != self.deadman_pressed:
+                self._on_deadman(pressed)
             switched = rec.comp_request != self.master_comp_request
             self.master_comp_request = rec.comp_request
             if switched and self.cfg.operator.comp_switch:
                 self._on_comp_switch(rec.comp_request)
-            self._bypass_jaw(rec.jaw)  # the jaw follows the master in every mode
+            if self._passthrough(rec.t):
+                self._bypass_jaw(rec.jaw, rec.t)
+            elif self.deadman_pressed and not (self.mode == Mode.BYPASS and self.bypass_hold):
+                # The jaw follows the master in every mode, in the tick's AUX frame.
+                self.command_jaw = self.cfg.arm.jaw.clamp(rec.jaw)
         elif isinstance(rec, ArmFeedbackHalf):
-            self.last_input_t["feedback"] = rec.t
+            self.frame_t["feedback_a" if rec.first_joint == 0 else "feedback_b"] = rec.t
             self.feedback_q[rec.first_joint : rec.first_joint + 3] = rec.q
         elif isinstance(rec, ArmFeedbackAux):
-            self.last_input_t["feedback"] = rec.t
+            self.frame_t["feedback_aux"] = rec.t
             self.feedback_jaw = rec.jaw
             self.arm_fault = rec.arm_fault
             if rec.arm_fault and self.mode != Mode.FAULT:
@@ -187,9 +262,21 @@ class Daemon:
                 # (a planned stop, then hold) until an operator resets.
                 self.latch_fault(f"arm reports fault bits {rec.arm_fault:#x}")
         elif isinstance(rec, NavSample):
-            self.last_input_t["nav"] = rec.t
+            self.frame_t[_nav_role(rec)] = rec.t
             self.nav_samples += 1
             self.on_nav(rec)
+
+    def _on_deadman(self, pressed: bool) -> None:
+        """Released: planned stop and hold in every mode; compensation ends (re-entered
+        only on request). Pressed again: bypass joins the master through the
+        jerk-limited stage (the command tick does both)."""
+        self.deadman_pressed = pressed
+        if pressed:
+            self.log.info("deadman_pressed", mode=self.mode.name)
+            return
+        self.log.warning("deadman_released", mode=self.mode.name)
+        if self.mode in (Mode.COMPENSATED, Mode.HOLD):
+            self.request_mode(Mode.BYPASS)
 
     def on_nav(self, sample: NavSample) -> None:
         self.controller.nav_in(sample)
@@ -235,54 +322,150 @@ class Daemon:
             self.command_q = [self._clamp(i, float(q)) for i, q in enumerate(src)]  # type: ignore[arg-type]
         return self.command_q
 
-    def _bypass_joints(self, first: int, q: tuple[float, ...]) -> None:
+    def master_usable(self, now: float) -> bool:
+        """The master may drive the arm: its stream is fresh, the deadman pressed and
+        neither the master's nor the command bus in fault (error-passive still works)."""
+        return (
+            self.deadman_pressed
+            and not self.stale("master", now)
+            and None not in self.master_q
+            and not any(
+                self.edge.bus_faults.get(bus, "error_passive") != "error_passive"
+                for bus in (self.cfg.can.master.bus, self.cfg.can.command.bus)
+            )
+        )
+
+    def _passthrough(self, now: float) -> bool:
+        """Raw bypass: master frames go out as they arrive."""
+        return (
+            self.mode == Mode.BYPASS
+            and not self.returning
+            and not self.bypass_hold
+            and not self.tx_outage
+            and self._exit_t is None
+            and self.master_usable(now)
+        )
+
+    def _bypass_joints(self, first: int, q: tuple[float, ...], t: float) -> None:
         clamped = [self._clamp(first + i, v) for i, v in enumerate(q)]
         cmd = self._ensure_command()
-        if cmd is None:
-            # Only part of the vector is known: send this half, keep the rest unknown.
-            role = "command_a" if first == 0 else "command_b"
-            self._send(role, clamped)
-            return
-        cmd[first : first + 3] = clamped
-        self._send("command_a" if first == 0 else "command_b", clamped)
+        if cmd is not None:
+            cmd[first : first + 3] = clamped
+        self._passthrough_t = t
+        self._send_in_set("command_a" if first == 0 else "command_b", clamped, t)
 
-    def _bypass_jaw(self, jaw: float) -> None:
+    def _bypass_jaw(self, jaw: float, t: float) -> None:
         self.command_jaw = self.cfg.arm.jaw.clamp(jaw)
-        self._send("command_aux", [self.command_jaw])
+        self._send_in_set("command_aux", [self.command_jaw], t)
+
+    def _bypass_tick(self, now: float) -> None:
+        if not self.master_usable(now) or self.tx_outage:
+            if not self.bypass_hold:
+                self._begin_hold(now)
+            if self.command_q is None and self._ensure_command() is not None:
+                assert self.command_q is not None
+                self.controller.reset_output(np.array(self.command_q), np.zeros(6))
+            if self.command_q is not None:
+                self._send_step(self.controller.trajectory.step_stop())
+            return
+        if self.bypass_hold:
+            # The master is usable again: join it through the jerk-limited stage
+            # from where the held command is (raw passthrough only once there).
+            self.bypass_hold = False
+            self.returning = self.command_q is not None
+            self.log.info("bypass_joining_master", joining=self.returning)
+        if self.returning:
+            self._return_to_master(now)
+
+    def _begin_hold(self, now: float) -> None:
+        """Bypass: from the command's current state to a planned stop, then hold."""
+        self.bypass_hold = True
+        if self.returning:
+            self.returning = False  # the trajectory's state is the command's: brake from it
+        elif self.command_q is not None:
+            if self.tx_outage and None not in self._delivered:
+                q = np.array(self._delivered, dtype=float)
+                v = np.zeros(6)
+            else:
+                q = np.array(self.command_q)
+                # Passing through a moving master within the last tick: the command
+                # moves at the master's speed, and the stop starts from that speed.
+                recent = now - self._passthrough_t <= 1.5 * self.controller.trajectory.dt
+                v = self._master_vel.copy() if recent else np.zeros(6)
+            self.controller.reset_output(q, v)
+            self.command_q = [float(x) for x in self.controller.trajectory.state[0]]
+        self.log.info("bypass_holding", reason=self._hold_reason(now))
+
+    def _hold_reason(self, now: float) -> str:
+        if self._exit_t is not None:
+            return "stop requested"
+        if self.tx_outage:
+            return "command transmission failing"
+        if not self.deadman_pressed:
+            return "deadman released"
+        if self.edge.bus_faults:
+            return "bus fault: " + ", ".join(f"{b} {f}" for b, f in self.edge.bus_faults.items())
+        missing = [n for n in self.stale_frames(now) if n in self._master_names]
+        return "master stale: " + ", ".join(missing) if missing else "master incomplete"
+
+    @property
+    def _master_names(self) -> tuple[str, ...]:
+        return tuple(self.codec.specs[r].name for r in INPUT_ROLES["master"])
 
     # ------------------------------------------------------------ output
-    def _send(self, role: str, values: list[float]) -> None:
-        counter = self._tx_counter[role]
-        self._tx_counter[role] = (counter + 1) % 16
+    def _send(self, role: str, values: list[float], counter: int) -> bool:
         frame_id, payload = self.codec.encode(role, [*values, float(self.mode)], counter)
-        self.edge.send(self.cfg.can.command.bus, frame_id, payload)
-        self.commands_sent += 1
+        ok = self.edge.send(self.cfg.can.command.bus, frame_id, payload)
+        if ok:
+            self.commands_sent += 1
+            if role != "command_aux":
+                first = 0 if role == "command_a" else 3
+                self._delivered[first : first + 3] = values[0:3]
+        return ok
 
-    def send_full_command(self, q: list[float], jaw: float | None) -> None:
-        """Send a whole joint vector (both halves, then the jaw) in one tick."""
-        self._send("command_a", q[0:3])
-        self._send("command_b", q[3:6])
+    def _new_set(self, t: float) -> None:
+        self._set_counter = (self._set_counter + 1) % COUNTER_MODULO
+        self._set_roles = set()
+        self._set_t = t
+
+    def _send_in_set(self, role: str, values: list[float], t: float) -> None:
+        """Passthrough: one frame of the current master cycle's set.
+
+        A set closes when a role repeats or when the next frame comes more than
+        half a master period after the set's first: a lost master frame leaves a
+        hole in one set (the arm sees it), never a lasting shift of the counters.
+        """
+        if role in self._set_roles or t - self._set_t > self._set_gap_s:
+            self._new_set(t)
+        self._set_roles.add(role)
+        if not self._send(role, values, self._set_counter):
+            self._note_tx_failure()
+
+    def send_full_command(self, q: list[float], jaw: float | None) -> bool:
+        """Send a whole joint vector (both halves, then the jaw) as one set: one counter."""
+        self._new_set(self.clock.now())
+        ok = self._send("command_a", q[0:3], self._set_counter)
+        ok = self._send("command_b", q[3:6], self._set_counter) and ok
         if jaw is not None:
-            self._send("command_aux", [jaw])
+            ok = self._send("command_aux", [jaw], self._set_counter) and ok
+        self._set_roles = set(COMMAND_ROLES)  # closed
+        return ok
 
     def command_tick(self, now: float) -> None:
         """Command-output task at the command rate.
 
         Bypass: nothing while master frames flow (they are passed on as they
-        arrive), the last position when the master is stale, and after leaving
-        compensation a jerk-limited return onto the master before passthrough.
-        Compensated and hold: one ruckig step. Fault: a planned stop, then hold.
+        arrive); a planned stop and hold while the master is unusable (stale,
+        deadman released) or commands fail to go out; then a jerk-limited join
+        onto the master before passthrough resumes. Compensated and hold: one
+        output-stage step. Fault and a requested stop: a planned stop, then hold.
         """
         self.watchdog.kick(now)
+        if self._exit_t is not None:
+            self._exit_tick(now)
+            return
         if self.mode == Mode.BYPASS:
-            if self.returning:
-                self._return_to_master(now)
-                return
-            if not self.stale("master", now):
-                return  # bypass commands go out as master frames arrive
-            cmd = self._ensure_command()
-            if cmd is not None:
-                self.send_full_command(cmd, self.command_jaw)
+            self._bypass_tick(now)
             return
         if self.command_q is None:
             return
@@ -293,20 +476,85 @@ class Daemon:
 
     def _send_step(self, step: TrajectoryStep) -> None:
         self.command_q = list(step.q)
-        self.send_full_command(self.command_q, self.command_jaw)
+        if self.send_full_command(self.command_q, self.command_jaw):
+            if self.tx_outage:
+                self.tx_outage = False
+                self.log.info("command_tx_resumed", mode=self.mode.name)
+            return
+        self._note_tx_failure()
+
+    def _note_tx_failure(self) -> None:
+        """A command frame did not go out: the arm holds what it last received.
+
+        The output stage restarts from that pose at rest, so the first command
+        that gets through again is one jerk-limited tick from it, not a jump to
+        wherever the trajectory went meanwhile.
+        """
+        if not self.tx_outage:
+            self.tx_outage = True
+            self.log.warning("command_tx_outage", mode=self.mode.name)
+        if None in self._delivered:
+            return
+        q = np.array(self._delivered, dtype=float)
+        self.controller.reset_output(q, np.zeros(6))
+        self.command_q = [float(x) for x in self.controller.trajectory.state[0]]
+        if self.mode == Mode.BYPASS:
+            self.returning = False
+            self.bypass_hold = True
 
     def _return_to_master(self, now: float) -> None:
         master = self.master_vector()
-        if master is None or self.stale("master", now):
+        if master is None or not self.master_usable(now):
             self._send_step(self.controller.trajectory.step_stop())
             return
-        step = self.controller.track(master)
+        # Join the master in velocity: its own speed plus a proportional pull on
+        # the angle error, through the jerk-limited velocity stage. Unlike a
+        # position re-plan every tick towards a moving target (which chases it
+        # with time-synchronised bursts), this converges on a master that never
+        # stops, and it keeps every limit.
+        q_cmd = np.array(self.controller.trajectory.state[0])
+        # The master as it is now: its last frame, carried on at its speed.
+        t_master = self.frame_t["master_b"]
+        if t_master is not None:
+            master = master + self._master_vel * max(0.0, now - t_master)
+        v = self._master_vel + JOIN_GAIN_PER_S * (master - q_cmd)
+        step = self.controller.trajectory.step_velocity(v.tolist())
+        if not step.ok:
+            self.controller.trajectory_errors += 1
         self._send_step(step)
         err = max(abs(a - b) for a, b in zip(step.q, master, strict=True))
-        still = max(abs(v) for v in step.v) < 1e-4
-        if err < self.controller.params.return_tolerance_rad and still:
+        # Hand over to raw passthrough only where its first step (to the master one
+        # frame on) stays within one tick of every joint's velocity limit.
+        dt = self.controller.trajectory.dt
+        handover_ok = all(
+            abs(m + vm * dt - q) <= lim.velocity * dt
+            for m, vm, q, lim in zip(master, self._master_vel, step.q, self.limits, strict=True)
+        )
+        if err < self.controller.params.return_tolerance_rad and handover_ok:
             self.returning = False
             self.log.info("bypass_passthrough", joint_error_rad=round(err, 5))
+
+    def begin_exit(self) -> None:
+        """A stop was requested: the same planned stop as FAULT's, then hold."""
+        if self._exit_t is not None:
+            return
+        now = self.clock.now()
+        self._exit_t = now
+        self.log.info("planned_stop", reason="stop requested", mode=self.mode.name)
+        if self.mode == Mode.BYPASS and not self.bypass_hold:
+            self._begin_hold(now)
+        if self.command_q is None:
+            self._exit_done.set()
+
+    def _exit_tick(self, now: float) -> None:
+        assert self._exit_t is not None
+        if self.command_q is None:
+            self._exit_done.set()
+            return
+        step = self.controller.trajectory.step_stop()
+        self._send_step(step)
+        if step.result == STOPPED or now - self._exit_t >= EXIT_STOP_MAX_S:
+            self._exit_done.set()
 
     # ------------------------------------------------------------ status
     def status_bits(self, now: float) -> Status:
@@ -319,10 +567,12 @@ class Daemon:
             bits |= Status.NAV_STALE
         if self.edge.stats.rejected_total != self._rejects_at_last_beat:
             bits |= Status.INPUT_REJECTED
-        if self.edge.stats.tx_errors:
+        if self.edge.tx_faults or self.edge.stats.tx_errors != self._tx_errors_at_beat:
             bits |= Status.TX_ERROR
-        if self.edge.stats.bus_errors != self._bus_errors_at_beat:
+        if self.edge.bus_faults or self.edge.stats.bus_errors != self._bus_errors_at_beat:
             bits |= Status.BUS_ERROR
+        if not self.deadman_pressed:
+            bits |= Status.DEADMAN_RELEASED
         if self.arm_fault:
             bits |= Status.ARM_FAULT
         if self.mode == Mode.FAULT:
@@ -363,7 +613,12 @@ class Daemon:
         self._rejects_at_last_beat = rejects
         self._trajectory_errors_at_beat = self.controller.trajectory_errors
         self._bus_errors_at_beat = self.edge.stats.bus_errors
+        self._tx_errors_at_beat = self.edge.stats.tx_errors
         self._beat_bits = Status(0)
+
+    def _roles_by_name(self, names: Sequence[str]) -> list[tuple[str, str]]:
+        by_name = {spec.name: role for role, spec in self.codec.specs.items()}
+        return [(by_name[n], n) for n in names]
 
     def _age_field(self, stream: str, now: float) -> float:
         a = self.age(stream, now)
@@ -378,9 +633,17 @@ class Daemon:
             "faults": status_names(int(bits)),
             "fault_reason": self.fault_reason,
             "input_age_s": {
-                s: (None if (a := self.age(s, now)) is None else round(a, 4))
-                for s in self.last_input_t
+                s: (None if (a := self.age(s, now)) is None else round(a, 4)) for s in INPUT_ROLES
             },
+            "stale_frames": [
+                {"frame": name, "id": f"{self.codec.specs[role].frame_id:#05x}"}
+                for role, name in self._roles_by_name(self.stale_frames(now))
+            ],
+            "deadman": {"wired": self.deadman.wired, "pressed": self.deadman_pressed},
+            "bypass_holding": self.mode == Mode.BYPASS and self.bypass_hold,
+            "command_tx_outage": self.tx_outage,
+            "bus_faults": dict(self.edge.bus_faults),
+            "tx_faults": dict(self.edge.tx_faults),
             "rejected": dict(sorted(self.edge.stats.rejected.items())),
             "frames": {
                 "received": self.edge.stats.received,
@@ -419,9 +682,12 @@ class Daemon:
         now = self.clock.now()
         if target in (Mode.COMPENSATED, Mode.HOLD) and self._ensure_command() is None:
             return "no arm position known yet (no master or feedback frames)"
+        if target in (Mode.COMPENSATED, Mode.HOLD) and not self.deadman_pressed:
+            return "deadman released"
         if target == Mode.COMPENSATED:
             if self.master_vector() is None or self.stale("master", now):
-                return "master arm is stale"
+                missing = [n for n in self.stale_frames(now) if n in self._master_names]
+                return "master arm is stale" + (f" ({', '.join(missing)})" if missing else "")
             if self.stale("nav", now):
                 return "navigation is stale"
             if not self.controller.predictor.ready or self.controller.prediction is None:
@@ -434,7 +700,12 @@ class Daemon:
         now = self.clock.now()
         if self.command_q is None:
             return
-        was_tracking = ctl.engaged or self.returning or previous in (Mode.HOLD, Mode.FAULT)
+        was_tracking = (
+            ctl.engaged
+            or self.returning
+            or previous in (Mode.HOLD, Mode.FAULT)
+            or (previous == Mode.BYPASS and self.bypass_hold)
+        )
         if was_tracking:
             q, v = ctl.trajectory.state[0], ctl.trajectory.state[1]
             q_now, v_now = np.array(q), np.array(v)
@@ -451,6 +722,7 @@ class Daemon:
                 ctl.engage_joint_hold(q_now, v_now)
         elif target == Mode.BYPASS:
             ctl.disengage()
+            self.bypass_hold = False
             self.returning = previous != Mode.BYPASS
             if self.returning and not was_tracking:
                 ctl.reset_output(q_now, v_now)
@@ -615,19 +887,37 @@ class Daemon:
             self.shutdown()
 
     async def _wait_stop(self, stop: asyncio.Event) -> None:
+        """On a stop request: the planned stop, bounded by EXIT_STOP_MAX_S, then end."""
         await stop.wait()
+        self.notifier.stopping(f"stopping in mode {self.mode.name.lower()}")
+        self.begin_exit()
+        done = asyncio.ensure_future(self._exit_done.wait())
+        # The command task may be stalled: the clock bounds the wait regardless.
+        late = asyncio.ensure_future(self.clock.sleep_until(self.clock.now() + EXIT_STOP_MAX_S))
+        try:
+            await asyncio.wait({done, late}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            done.cancel()
+            late.cancel()
         raise _Shutdown
 
     def shutdown(self) -> None:
-        """Last command holds position, buses closed. Idempotent."""
+        """Last command (at rest after the planned stop) once more, buses closed. Idempotent."""
         if not self.edge.is_open:
             return
-        self.notifier.stopping(f"stopping in mode {self.mode.name.lower()}")
-        cmd = self._ensure_command()
+        if self._exit_t is None:
+            self.notifier.stopping(f"stopping in mode {self.mode.name.lower()}")
+        cmd = self.command_q
         if cmd is not None:
             self.send_full_command(cmd, self.command_jaw)
         self.log.info("daemon_stopped", mode=self.mode.name, commands_sent=self.commands_sent)
         self.edge.close()
+
+
+def _nav_role(rec: NavSample) -> str:
+    if rec.kind == NavKind.VELOCITY:
+        return "nav_velocity"
+    return {0: "nav_pos_xy", 2: "nav_pos_z", 3: "nav_attitude"}[rec.axes[0]]
 
 
 def virtual_buses(cfg: Config) -> dict[str, BusConfig]:

@@ -57,6 +57,7 @@ class Status(enum.IntFlag):
     NO_POSITION = 1 << 12  # no master or feedback position known yet: nothing is commanded
     COMP_FADING = 1 << 13  # compensation fading in or out
     IK_NOT_CONVERGED = 1 << 14
+    DEADMAN_RELEASED = 1 << 15  # a wired deadman is released (or not yet seen): holding
 
 
 def status_names(bits: int) -> list[str]:

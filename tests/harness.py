@@ -109,9 +109,33 @@ class Harness:
         if self._task is None:
             return
         self.stop.set()
-        await self.clock.settle()
+        # A stop request is a planned stop: virtual time must pass for it to end.
+        dt = 1.0 / self.cfg.tasks.command_hz
+        for _ in range(round(5.0 / dt)):
+            await self.clock.settle()
+            if self._task.done():
+                break
+            await self.clock.advance(dt)
         await asyncio.wait_for(self._task, timeout=5)
         self._task = None
+
+    async def passthrough(self, q: Sequence[float], jaw: float = 0.02) -> None:
+        """Bring bypass to raw passthrough: a master cycle, one command tick, outputs drained."""
+        await self.master_cycle(q, jaw)
+        await self.advance(1.0 / self.cfg.tasks.command_hz)
+        await self.master_cycle(q, jaw)
+        assert not self.daemon.bypass_hold
+        assert not self.daemon.returning
+        self.peer.drain("arm")
+
+    async def master_cycle(
+        self, q: Sequence[float], jaw: float = 0.02, comp: bool = False, deadman: bool = True
+    ) -> None:
+        """One master cycle (A, B, AUX, as the replica sends them), delivered at once."""
+        self.peer.send("arm", "master_a", q[0:3])
+        self.peer.send("arm", "master_b", q[3:6])
+        self.peer.send("arm", "master_aux", [jaw, float(comp), float(deadman)])
+        await self.clock.settle()
 
     async def advance(self, dt: float) -> None:
         await self.clock.advance(dt)

@@ -46,6 +46,7 @@ class Run:
         self.k = 0
         self.nav_on = True
         self.master: tuple[float, ...] = Q0
+        self.comp = False
         self.cmd: list[float | None] = [None] * 6
         self.samples: list[tuple[float, np.ndarray]] = []  # (t, full command q)
         self.beats: list[StatusRecord] = []
@@ -59,6 +60,8 @@ class Run:
             t = self.t
             self.h.peer.send("arm", "master_a", self.master[0:3])
             self.h.peer.send("arm", "master_b", self.master[3:6])
+            # Jaw, the CompRequest switch, the deadman (pressed).
+            self.h.peer.send("arm", "master_aux", [0.02, float(self.comp), 1.0])
             if self.nav_on and self.k % NAV_EVERY == 0:
                 p = self.vehicle(t)
                 self.h.peer.send("nav", "nav_pos_xy", p[0:2])
@@ -268,10 +271,10 @@ async def test_master_switch_engages_and_releases(channel_prefix: str) -> None:
     async with Harness(cfg, channel_prefix) as h:
         run = Run(h, vehicle_6dof)
         await run.step(1000)
-        h.peer.send("arm", "master_aux", [0.02, 1.0, 1.0])  # CompRequest on
+        run.comp = True  # CompRequest on
         await run.step(1)
         assert h.daemon.mode == Mode.COMPENSATED
-        h.peer.send("arm", "master_aux", [0.02, 0.0, 1.0])
+        run.comp = False
         await run.step(1)
         assert h.daemon.snapshot()["mode"] == "bypass"
 
@@ -280,7 +283,7 @@ async def test_master_switch_ignored_unless_configured(channel_prefix: str) -> N
     async with Harness(load_test_config(), channel_prefix) as h:
         run = Run(h, vehicle_6dof)
         await run.step(1000)
-        h.peer.send("arm", "master_aux", [0.02, 1.0, 1.0])
+        run.comp = True
         await run.step(1)
         assert h.daemon.mode == Mode.BYPASS
 

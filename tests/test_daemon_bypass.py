@@ -32,6 +32,7 @@ def split(records: Sequence[object]) -> tuple[list[CommandHalf], list[StatusReco
 
 async def test_master_frame_becomes_command_frame_at_once(channel_prefix: str) -> None:
     async with Harness(load_test_config(), channel_prefix) as h:
+        await h.passthrough([0.0, 0.8, -0.9, 0.0, 0.2, 0.0])
         h.peer.send("arm", "master_a", [0.1, 0.8, -0.9])
         await h.clock.settle()  # no time passes: the command is produced on receipt
         out = h.peer.drain("arm")
@@ -44,21 +45,23 @@ async def test_master_frame_becomes_command_frame_at_once(channel_prefix: str) -
         assert out[0].data[7] == crc8(out[0].arbitration_id, out[0].data[:7])
 
 
-async def test_command_counter_counts_per_frame_and_wraps(channel_prefix: str) -> None:
+async def test_command_counter_counts_per_set_and_wraps(channel_prefix: str) -> None:
     async with Harness(load_test_config(), channel_prefix) as h:
+        await h.passthrough([0.0, 0.2, 0.3, 0.0, 0.2, 0.3])
         seen: list[int] = []
         for i in range(20):
-            h.peer.send("arm", "master_b", [0.01 * i, 0.2, 0.3])
+            h.peer.send("arm", "master_b", [0.01 * i, 0.2, 0.3])  # a repeated role: a new set
             await h.clock.settle()
             cmds, _ = split(h.peer.decode_all("arm"))
             seen.extend(c.counter for c in cmds)
-        assert seen == [i % 16 for i in range(20)]
+        assert seen == [(i + 1) % 16 for i in range(20)]  # set 0 was the passthrough's first
 
 
 async def test_bypass_clamps_to_position_limits_and_counts(channel_prefix: str) -> None:
     cfg = load_test_config()
     az = cfg.arm.joints[0]
     async with Harness(cfg, channel_prefix) as h:
+        await h.passthrough([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         h.peer.send("arm", "master_a", [1.15, 0.0, 0.0])  # inside the DBC range, past the limit
         await h.clock.settle()
         (cmd,) = split(h.peer.decode_all("arm"))[0]
@@ -84,19 +87,17 @@ async def test_heartbeat_rate_counter_and_ages(channel_prefix: str) -> None:
         h.peer.send("arm", "master_a", [0.0, 0.5, -0.5])
         await h.advance(0.05)
         h.peer.send("arm", "master_b", [0.0, 0.5, 0.0])
-        await h.advance(0.06)  # a beat falls in here
+        h.peer.send("arm", "master_aux", [0.0, 0.0, 1.0])
+        await h.advance(0.05)  # the beat at t = 1.1 s
         _, beats = split(h.peer.decode_all("arm"))
-        assert beats[-1].age_master < 0.1
+        # The stream is as old as its stalest frame: MASTER_ARM_A, 0.1 s.
+        assert beats[-1].age_master == pytest.approx(0.1, abs=0.011)
 
 
 async def test_stale_master_holds_last_position(channel_prefix: str) -> None:
     cfg = load_test_config()
     async with Harness(cfg, channel_prefix) as h:
-        h.peer.send("arm", "master_a", [0.2, 0.5, -0.5])
-        h.peer.send("arm", "master_b", [0.1, 0.3, 1.0])
-        h.peer.send("arm", "master_aux", [0.05, 0.0, 1.0])
-        await h.clock.settle()
-        h.peer.drain("arm")
+        await h.passthrough([0.2, 0.5, -0.5, 0.1, 0.3, 1.0], jaw=0.05)
         # Within the timeout nothing is re-sent: bypass follows master frames only.
         await h.advance(cfg.can.master.timeout_s * 0.9)
         assert split(h.peer.decode_all("arm"))[0] == []
@@ -155,11 +156,12 @@ async def test_every_rejection_reason_is_counted_and_nothing_passes(channel_pref
             (3, None),
         ]
         for counter, expected in cases:
+            accepted = h.daemon.edge.stats.accepted
             h.peer.send("arm", "master_b", [0.1, 0.1, 0.1], counter=counter)
             await h.clock.settle()
             cmds, _ = split(h.peer.decode_all("arm"))
             if expected is None:
-                assert len(cmds) == 1
+                assert h.daemon.edge.stats.accepted == accepted + 1
             else:
                 assert cmds == []
                 assert h.daemon.edge.stats.rejected[expected] == 1
@@ -173,14 +175,14 @@ async def test_every_rejection_reason_is_counted_and_nothing_passes(channel_pref
 async def test_clean_shutdown_sends_hold_and_closes_buses(channel_prefix: str) -> None:
     h = Harness(load_test_config(), channel_prefix)
     await h.__aenter__()
-    h.peer.send("arm", "master_a", [0.3, 0.4, -0.4])
-    h.peer.send("arm", "master_b", [0.0, 0.2, 0.0])
-    await h.clock.settle()
-    h.peer.drain("arm")
+    await h.passthrough([0.3, 0.4, -0.4, 0.0, 0.2, 0.0])
     await h.shutdown()
     cmds, _ = split(h.peer.decode_all("arm"))
-    assert [c.first_joint for c in cmds] == [0, 3]
-    assert cmds[0].q == pytest.approx((0.3, 0.4, -0.4), abs=Q_STEP)
+    # The master stood still: the planned stop is at rest at once, then the hold goes out.
+    assert {c.first_joint for c in cmds} == {0, 3}
+    assert all(
+        c.q == pytest.approx((0.3, 0.4, -0.4), abs=Q_STEP) for c in cmds if c.first_joint == 0
+    )
     assert not h.daemon.edge.is_open
     h.peer.close()
 
@@ -209,6 +211,8 @@ async def test_notifier_path_in_real_time(channel_prefix: str) -> None:
         await asyncio.sleep(0)  # let run() reach its first await: the Notifier is running
         assert daemon.started
         peer.send("arm", "master_a", [0.05, 0.6, -0.6])
+        peer.send("arm", "master_b", [0.0, 0.2, 0.0])
+        peer.send("arm", "master_aux", [0.02, 0.0, 1.0])
 
         def wait_command() -> can.Message | None:
             deadline = 50
