@@ -32,8 +32,8 @@ from typing import Any
 import can
 import numpy as np
 
-from orion_daemon.modes import Mode, Status
-from orion_daemon.records import CommandAux, CommandHalf
+from orion_daemon.core.modes import Mode, Status
+from orion_daemon.core.records import CommandAux, CommandHalf
 from tests.harness import Harness, load_test_config
 
 Q_STEP = 0.0002  # joint resolution on the wire

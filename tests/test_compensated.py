@@ -13,10 +13,10 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from orion_daemon.compensation import pose6_to_se3
-from orion_daemon.modes import Mode, Status
-from orion_daemon.records import CommandHalf, StatusRecord
-from orion_daemon.trajectory import TrajectoryStep
+from orion_daemon.core.modes import Mode, Status
+from orion_daemon.core.records import CommandHalf, StatusRecord
+from orion_daemon.motion.compensation import pose6_to_se3
+from orion_daemon.motion.trajectory import TrajectoryStep
 from tests.harness import Harness, load_test_config
 
 Q0 = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)  # a mid-workspace master pose, tool ~1 m out
@@ -362,6 +362,6 @@ async def test_tunables_are_validated_and_reach_the_controller(channel_prefix: s
             params.set("gain", 1.0)
         run = Run(h, vehicle_6dof)
         await engage(run)
-        with pytest.raises(ValueError, match="cannot switch while compensating"):
+        with pytest.raises(ValueError, match="cannot change while compensating"):
             params.set("predictor", "paper")
         assert params.get("predictor") == "kalman"

@@ -15,8 +15,8 @@ import dataclasses
 import pytest
 from structlog.testing import capture_logs
 
-from orion_daemon.modes import Mode, Status
-from orion_daemon.records import StatusRecord
+from orion_daemon.core.modes import Mode, Status
+from orion_daemon.core.records import StatusRecord
 from tests import faults
 from tests.harness import Harness, load_test_config
 

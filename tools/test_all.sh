@@ -16,9 +16,13 @@ fi
 echo "== ruff"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+echo "== import contracts"
+.venv/bin/lint-imports
 echo "== mypy --strict"
 .venv/bin/mypy
 echo "== pytest"
 .venv/bin/pytest -q
+echo "== non-editable install"
+bash tools/check_install.sh
 echo "== vcan tier"
 .venv/bin/python tools/vcan_tier.py -q
