@@ -161,10 +161,19 @@ async def _serve(cfg: Config, args: argparse.Namespace) -> int:
     except BaseException:
         daemon.edge.close()
         raise
-    # Collected objects that live for the whole run need no cycle collection;
-    # freezing them keeps the collector's pauses short on the control path.
+    # Objects that live for the whole run need no cycle collection; freezing them
+    # keeps the collector's pauses short on the control path. Start-up garbage is
+    # collected first (frozen, it would never be), and the freeze ends with the
+    # run: the daemon sits in reference cycles, and objects still frozen at
+    # interpreter exit are never freed (nanobind then reports every ruckig
+    # object as leaked on stderr).
+    gc.collect()
     gc.freeze()
-    await daemon.run(stop, services=[server.serve])
+    try:
+        await daemon.run(stop, services=[server.serve])
+    finally:
+        gc.unfreeze()
+        daemon.snapshot_sources.clear()  # the server <-> daemon cycle
     notifier.close()
     return EXIT_OK
 
@@ -204,6 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         structlog.get_logger("orion.daemon").error("startup_failed", error=str(exc))
         print(f"orion-daemon: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    finally:
+        # The run's objects are unreachable now but for their cycles: free them
+        # while the interpreter is whole, not at its teardown.
+        gc.collect()
 
 
 if __name__ == "__main__":

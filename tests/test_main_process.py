@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,9 @@ from tests.procs import close, read_until
 HW = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.yaml"
 
 
-def start_daemon(tmp_path: Path, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+def start_daemon(
+    tmp_path: Path, env: dict[str, str] | None = None, *extra: str
+) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [
             sys.executable,
@@ -27,6 +30,7 @@ def start_daemon(tmp_path: Path, env: dict[str, str] | None = None) -> subproces
             "--virtual",
             "--socket",
             str(tmp_path / "control.sock"),
+            *extra,
         ],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
@@ -77,3 +81,24 @@ def test_notify_messages_arrive_in_order(tmp_path: Path) -> None:
     finally:
         close(proc)
         sock.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_stderr_is_empty_after_a_clean_exit(sig: signal.Signals, tmp_path: Path) -> None:
+    """Nothing but the log on stderr: at level warning a clean run logs nothing at all
+    (no nanobind leak report of frozen ruckig objects, no traceback)."""
+    proc = start_daemon(tmp_path, None, "--log-level", "warning")
+    try:
+        sock = tmp_path / "control.sock"
+        deadline = time.monotonic() + 90
+        while not sock.exists():  # signal handlers are installed before the socket
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the control socket never appeared"
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0
+        assert err == ""
+        assert out == ""
+    finally:
+        close(proc)
