@@ -91,6 +91,10 @@ def render_status(snap: Mapping[str, Any]) -> list[str]:
     for stream in STREAMS:
         state = "stale" if f"{stream.upper()}_STALE" in faults else "ok"
         lines.append(_row(f"  {stream}", f"{_num(ages.get(stream), '.3f'):>8}  {state}"))
+    missing = snap.get("stale_frames") or []
+    if missing:  # which frame IDs make a stream stale (or are optional and absent)
+        names = [f"{m.get('frame', '?')} ({m.get('id', '?')})" for m in missing]
+        lines.append(_row("missing", " ".join(names)))
     lines.extend(_predictor_rows(snap))
     lines.append(_row("clamped", _pairs(snap.get("clamped") or {}) or "-"))
     q = snap.get("command_q")

@@ -8,7 +8,10 @@ Conventions used across the package:
   frame, metres and radians; the rotation is ``Rz(yaw)·Ry(pitch)·Rx(roll)``
   (pinocchio's ``rpyToMatrix``), i.e. ``worldMvehicle``.
 * Every record that came off a bus carries ``t``, the receive timestamp on the
-  daemon's clock (kernel timestamp on SocketCAN), in seconds.
+  daemon's clock (``clock.now()``, monotonic), taken by the CAN edge when it
+  handles the frame, in seconds. It is not the kernel's receive timestamp
+  (which is wall-clock time, on another time base); the edge uses that only
+  for its receive-latency figure.
 """
 
 from __future__ import annotations
