@@ -49,6 +49,19 @@ async def bench_bypass(frames: int) -> list[float]:
     codec = daemon.codec
     samples: list[float] = []
     try:
+        # A whole master cycle (deadman pressed) and one command tick first: raw
+        # passthrough starts only once every master frame is fresh.
+        for role, values in (
+            ("master_a", [0.1, 0.5, -0.5]),
+            ("master_b", [0.1, 0.5, -0.5]),
+            ("master_aux", [0.02, 0.0, 1.0]),
+        ):
+            fid, data = codec.encode(role, values, 15)
+            peer.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        daemon.edge.pump()
+        daemon.command_tick(0.0)
+        while peer.recv(0) is not None:
+            pass
         for i in range(frames):
             role = "master_a" if i % 2 == 0 else "master_b"
             fid, data = codec.encode(role, [0.1 + 1e-4 * (i % 100), 0.5, -0.5], i // 2)

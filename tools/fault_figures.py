@@ -27,8 +27,8 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orion_daemon.runtime.logs import configure_logging  # noqa: E402
-from tests import faults  # noqa: E402
+from orion_daemon.runtime.logs import configure_logging
+from tests import faults
 
 
 async def collect() -> list[dict[str, Any]]:
