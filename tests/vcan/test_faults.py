@@ -25,7 +25,7 @@ from can.interfaces.socketcan import SocketcanBus
 from orion_daemon.can.codec import Codec
 from orion_daemon.config.load import load_config
 
-from .conftest import SpawnFactory, resolve_program, wait_for_file, wait_until
+from .conftest import SpawnFactory, resolve_program, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "hwconfig" / "orion7p.yaml"
@@ -108,7 +108,8 @@ def test_link_down_and_up_sets_and_clears_bus_error_without_a_traceback(
         str(sock),
         lifetime=600,
     )
-    wait_for_file(sock, 300)  # a TCG guest on a busy host starts python slowly
+    # A TCG guest on a busy host starts python slowly.
+    wait_until(sock.exists, 300, what=f"the control socket {sock}")
     wait_until(
         lambda: "MASTER_STALE" not in status(sock)["faults"], 30, what="a fresh master stream"
     )
