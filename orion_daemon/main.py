@@ -23,7 +23,7 @@ from orion_daemon.config.load import load_config
 from orion_daemon.config.model import Config
 from orion_daemon.config.overrides import override_buses
 from orion_daemon.core.errors import BusError, ConfigError
-from orion_daemon.runtime.clock import MonotonicClock
+from orion_daemon.runtime.clock import MonotonicClock, precise_event_loop
 from orion_daemon.runtime.logs import configure_logging
 
 DEFAULT_CONFIG = Path("/etc/orion-daemon/orion7p.yaml")
@@ -143,7 +143,7 @@ async def _serve(cfg: Config, args: argparse.Namespace) -> int:
     )
     clock = MonotonicClock()
     notifier = SystemdNotifier(log=log.bind(component="notify"))
-    daemon = Daemon(cfg, clock, buses=buses, log=log, notifier=notifier)
+    daemon = Daemon(cfg, clock, buses=buses, log=log, notifier=notifier, stagger=True)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -204,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     configure_logging(args.log_level or cfg.logging.level)
     try:
-        return asyncio.run(_serve(cfg, args))
+        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+            return runner.run(_serve(cfg, args))
     except BusError as exc:
         structlog.get_logger("orion.daemon").error("bus_open_failed", error=str(exc))
         print(f"orion-daemon: error: {exc}", file=sys.stderr)

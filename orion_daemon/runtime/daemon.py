@@ -48,17 +48,19 @@ from orion_daemon.core.records import (
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.controller import Controller
 from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.motion.margin import NO_AXIS, IncrementalMargin, Margin
 from orion_daemon.motion.trajectory import STOPPED, TrajectoryStep
 from orion_daemon.runtime.clock import Clock
 from orion_daemon.runtime.notify import SystemdNotifier, WatchdogGate
 from orion_daemon.runtime.params import ParamRegistry, Tunable
-from orion_daemon.runtime.timing import TaskTiming, run_periodic
+from orion_daemon.runtime.timing import GcPauses, TaskTiming, run_periodic
 
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "master": ("master_a", "master_b", "master_aux"),
     "feedback": ("feedback_a", "feedback_b", "feedback_aux"),
     "nav": ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity"),
 }
+STAGGER_S = 20e-6  # between the deadlines of consecutive tasks (Daemon.phases)
 AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
 COMMAND_ROLES = ("command_a", "command_b", "command_aux")
 #: A stop request (SIGTERM/SIGINT) waits at most this long for the planned stop to
@@ -68,6 +70,10 @@ EXIT_STOP_MAX_S = 1.5
 #: Bypass join: joint speed per rad of error on top of the master's own speed, 1/s.
 JOIN_GAIN_PER_S = 4.0
 COUNTER_LAST = COUNTER_MODULO - 1  # the first set sent carries counter 0
+#: Margin walk steps per status tick: each is two Jacobians, a few FKs and 6×6
+#: solves; the twelve walks take some 10-30 steps each, so a complete margin is
+#: rebuilt every few seconds at the 10 Hz status rate (the vehicle's drift is slow).
+MARGIN_STEPS_PER_TICK = 6
 
 
 class _Shutdown(Exception):
@@ -92,8 +98,10 @@ class Daemon:
         buses: Mapping[str, BusConfig] | None = None,
         log: Any = None,
         notifier: SystemdNotifier | None = None,
+        stagger: bool = False,
     ) -> None:
         self.cfg = cfg
+        self.stagger = stagger
         self.clock = clock
         self.log = log or structlog.get_logger("orion.daemon")
         self.codec = Codec.from_config(cfg)
@@ -139,6 +147,8 @@ class Daemon:
         self.deadman = cfg.operator.deadman
         # Unknown until the first MASTER_AUX: a wired deadman counts as released.
         self.deadman_pressed = not self.deadman.wired
+        # Latest measured world->vehicle pose axes, for viewers (telemetry.sample).
+        self.nav_pose: list[float | None] = [None] * 6
         # What was last commanded (None until a position source exists).
         self.command_q: list[float] | None = None
         self.command_jaw: float | None = None
@@ -152,6 +162,7 @@ class Daemon:
         self._set_gap_s = cfg.can.master.period_s / 2.0
         self._passthrough_t = -math.inf  # last bypass passthrough send
         self._status_counter = 0
+        self._margin_counter = 0
         # Counters and per-beat condition bits.
         self.clamp_count = [0] * 6
         self.commands_sent = 0
@@ -164,9 +175,15 @@ class Daemon:
             "command": TaskTiming("command", 1.0 / cfg.tasks.command_hz),
             "status": TaskTiming("status", 1.0 / cfg.tasks.status_hz),
         }
+        self.gc_pauses = GcPauses()
         self.nav_samples = 0
         self.started = False
         self.kin = arm_kinematics(cfg)
+        # Workspace margin for station keeping (motion.margin), built a few walk
+        # steps per status tick so the tick stays short (see MARGIN_STEPS_PER_TICK).
+        self._margin = IncrementalMargin(
+            self.kin, pose6_to_se3((*cfg.arm.mount.xyz, *cfg.arm.mount.rpy))
+        )
         mount = cfg.arm.mount
         self.controller = Controller(
             self.kin,
@@ -265,6 +282,9 @@ class Daemon:
         elif isinstance(rec, NavSample):
             self.frame_t[_nav_role(rec)] = rec.t
             self.nav_samples += 1
+            if rec.kind is NavKind.POSE:
+                for axis, value in zip(rec.axes, rec.values, strict=True):
+                    self.nav_pose[axis] = value
             self.on_nav(rec)
 
     def _on_deadman(self, pressed: bool) -> None:
@@ -611,6 +631,7 @@ class Daemon:
         )
         self._status_counter = (self._status_counter + 1) % 16
         self.edge.send(self.cfg.can.status.bus, frame_id, payload)
+        self._margin_tick()
         self._rejects_at_last_beat = rejects
         self._trajectory_errors_at_beat = self.controller.trajectory_errors
         self._bus_errors_at_beat = self.edge.stats.bus_errors
@@ -620,6 +641,27 @@ class Daemon:
     def _roles_by_name(self, names: Sequence[str]) -> list[tuple[str, str]]:
         by_name = {spec.name: role for role, spec in self.codec.specs.items()}
         return [(by_name[n], n) for n in names]
+
+    @property
+    def margin(self) -> Margin | None:
+        """The latest complete workspace margin (None when not holding the tool)."""
+        return self._margin.margin
+
+    def _margin_tick(self) -> None:
+        """Refresh one axis of the workspace margin and send COMP_MARGIN."""
+        if self.controller.engaged and self.command_q is not None:
+            self._margin.advance(self.command_q, MARGIN_STEPS_PER_TICK)
+        elif self._margin.margin is not None or self._margin._walk is not None:
+            self._margin.reset()
+        m = self.margin
+        values = (
+            [0.0] * 6 + [float(NO_AXIS)]
+            if m is None
+            else [*m.per_axis()[:3], *m.correction_m(), float(m.closest_code())]
+        )
+        frame_id, payload = self.codec.encode("status_margin", values, self._margin_counter)
+        self._margin_counter = (self._margin_counter + 1) % 16
+        self.edge.send(self.cfg.can.status.bus, frame_id, payload)
 
     def _age_field(self, stream: str, now: float) -> float:
         a = self.age(stream, now)
@@ -657,10 +699,12 @@ class Daemon:
             "command_q": None if self.command_q is None else [round(q, 5) for q in self.command_q],
             "saturated": Status.COMP_SATURATED.name in status_names(int(bits)),
             "returning_to_master": self.returning,
+            "margin": None if self.margin is None else self.margin.as_dict(),
             "predictor": self.controller.snapshot(now),
             "watchdog_pings": self.watchdog.pings,
             **{name: source() for name, source in self.snapshot_sources.items()},
             "tasks": {name: t.summary() for name, t in self.timing.items()},
+            "gc": self.gc_pauses.summary(),
         }
 
     # ------------------------------------------------------------ modes
@@ -792,6 +836,25 @@ class Daemon:
             "status": self.status_tick,
         }
 
+    def phases(self) -> dict[str, float]:
+        """Offset of each task's deadlines from the shared origin, seconds.
+
+        Staggered (the real daemon): the tasks fall due a few microseconds
+        apart, command first, then predictor, compensation (it reads the fresh
+        prediction) and status. Ties between equal deadlines are broken by the
+        loop's timer heap in no particular order, so with equal deadlines a
+        command tick could wait behind the IK solve; microsecond offsets fix
+        the order and still let one wake-up serve them all (offsets of a
+        fraction of the period cost a wake-up per task: with no inputs, at
+        SCHED_FIFO, 10 s from /proc on a busy 2-core machine, 1.8-1.9 % of one
+        core against 2.2-2.7 %; ``tools/bench_realtime.py`` prints it as
+        ``no_inputs``). Unstaggered (virtual time, where a
+        tick takes no time, and replay, which counts ``k·period`` from the
+        origin) every task falls due at ``k·period``.
+        """
+        order = ("command", "predictor", "compensation", "status")
+        return {name: (i * STAGGER_S if self.stagger else 0.0) for i, name in enumerate(order)}
+
     def _register_params(self) -> None:
         """Every tunable of the config's table, read from and applied to the live sections.
 
@@ -857,6 +920,7 @@ class Daemon:
         if receive:
             self.edge.start(asyncio.get_running_loop())
         self.started = True
+        self.gc_pauses.install()
         # Config valid (we were built from it), every bus open and receiving.
         self.notifier.ready(f"mode {self.mode.name.lower()}")
         self.log.info(
@@ -865,15 +929,21 @@ class Daemon:
             buses={n: f"{b.interface}:{b.channel}" for n, b in self.edge.bus_configs.items()},
         )
         try:
+            origin = self.clock.now()
+            phases = self.phases()
             async with asyncio.TaskGroup() as tg:
                 for name, tick in self.tasks().items():
-                    tg.create_task(run_periodic(self.clock, self.timing[name], tick), name=name)
+                    periodic = run_periodic(
+                        self.clock, self.timing[name], tick, origin=origin, phase_s=phases[name]
+                    )
+                    tg.create_task(periodic, name=name)
                 for service in services:
                     tg.create_task(service())
                 tg.create_task(self._wait_stop(stop), name="stop")
         except* _Shutdown:
             pass
         finally:
+            self.gc_pauses.remove()
             self.shutdown()
 
     async def _wait_stop(self, stop: asyncio.Event) -> None:
