@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import shutil
 import signal
+import socket
 import subprocess
 import threading
 from collections.abc import Iterator
@@ -25,7 +26,7 @@ from can.interfaces.socketcan import SocketcanBus
 from orion_daemon.can.codec import Codec
 from orion_daemon.config.load import load_config
 
-from .conftest import SpawnFactory, resolve_program, wait_until
+from .conftest import SpawnFactory, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "hwconfig" / "orion7p.yaml"
@@ -79,16 +80,19 @@ def master(vcan_channels: tuple[str, str]) -> Iterator[Master]:
 
 
 def status(sock: Path) -> dict[str, Any]:
-    result = subprocess.run(
-        [resolve_program("orionctl"), "--socket", str(sock), "status", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
-    assert result.returncode == 0, result.stderr
-    snap: dict[str, Any] = json.loads(result.stdout)
+    """The daemon's snapshot over its control socket (the protocol's ``status``).
+
+    Spoken directly rather than through orionctl: a fresh python process per poll
+    takes seconds to start in a TCG guest on a busy host.
+    """
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as conn:
+        conn.settimeout(30)
+        conn.connect(str(sock))
+        conn.sendall(b'{"v": 1, "id": 1, "cmd": "status"}\n')
+        reply = conn.makefile("rb").readline()
+    message = json.loads(reply)
+    assert message["ok"], message
+    snap: dict[str, Any] = message["result"]
     return snap
 
 
