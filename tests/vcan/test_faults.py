@@ -148,8 +148,13 @@ def test_link_down_and_up_sets_and_clears_bus_error_without_a_traceback(
     assert "Traceback" not in daemon.stderr_text()
     events = [json.loads(line) for line in lines]  # every line is a JSON log event
     names = [e["event"] for e in events]
+    bus_events = [
+        (e["event"], e.get("bus"), e.get("fault"), e.get("by"), e.get("errno_name"))
+        for e in events
+        if e["event"].startswith("can_")
+    ]
     for name in ("can_bus_fault", "can_tx_fault", "can_bus_recovered", "can_tx_recovered"):
-        assert names.count(name) == OUTAGES, (name, names.count(name))
+        assert names.count(name) == OUTAGES, (name, names.count(name), bus_events[:40])
     for e in events:
         if e["event"] in ("can_bus_fault", "can_tx_fault"):
             assert e["errno"] == 100
