@@ -114,9 +114,14 @@ def test_link_down_and_up_sets_and_clears_bus_error_without_a_traceback(
     )
     # A TCG guest on a busy host starts python slowly.
     wait_until(sock.exists, 300, what=f"the control socket {sock}")
-    wait_until(
-        lambda: "MASTER_STALE" not in status(sock)["faults"], 30, what="a fresh master stream"
-    )
+
+    def fresh() -> bool:
+        try:
+            return "MASTER_STALE" not in status(sock)["faults"]
+        except ConnectionRefusedError:  # bound, not yet listening
+            return False
+
+    wait_until(fresh, 60, what="a fresh master stream")
     try:
         for _ in range(OUTAGES):
             down = ip_link("down")
