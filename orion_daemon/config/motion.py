@@ -92,19 +92,32 @@ class KalmanParams:
     adapt_limit: float = 100.0
     #: Innovation gate: reject when y²/S exceeds this chi-square value (1 dof).
     gate_chi2: float = 25.0
+    #: Robust update: an innovation beyond ``huber_k`` σ (of S) is believed
+    #: with its variance scaled by ``|ν|/huber_k`` (Huber weight) instead of
+    #: in full; only past the gate is a fix refused. 0 disables.
+    huber_k: float = 3.0
+    #: Measurement-noise adaptation (covariance matching): EMA coefficient per
+    #: fix of each axis' estimate of its fix variance, from the differences of
+    #: consecutive innovations clipped at ``noise_clip_chi2``·S so that
+    #: outliers barely move it. The configured σ is the starting value and the
+    #: floor; the estimate stays below σ·``noise_range``. 0 disables.
+    noise_alpha: float = 0.05
+    noise_clip_chi2: float = 9.0
+    noise_range: float = 30.0
     #: After this many consecutive gated fixes on an axis, accept and move it there.
     max_consecutive_outliers: int = 5
-    #: Restart an axis whose previous fix is older than this.
-    max_gap_s: float = 2.0
+    #: Restart an axis whose previous fix is older than this (a lost fix or two
+    #: at 1 Hz is not a gap: the covariance grows with the interval anyway).
+    max_gap_s: float = 5.0
     #: Never extrapolate further than this past an axis' last fix.
-    max_extrapolation_s: float = 3.0
+    max_extrapolation_s: float = 5.0
     #: Prior σ when an axis (re)starts, per axis unit: velocity, acceleration
     #: (ca), centre of motion (harmonic) and ω² ((rad/s)², harmonic).
     init_sigma_velocity: float = 0.3
     init_sigma_accel: float = 0.3
     init_sigma_centre: float = 0.3
     init_sigma_omega2: float = 1.0
-    min_fixes: int = 5
+    min_fixes: int = 3
     #: Nav-receive to command-effect latency and the prediction horizon, s.
     latency_s: float = 0.05
     horizon_s: float = 1.0
@@ -138,6 +151,14 @@ class KalmanParams:
             raise Invalid("adapt_limit", self.adapt_limit, "a factor >= 1")
         if not self.gate_chi2 >= 1.0:
             raise Invalid("gate_chi2", self.gate_chi2, "a chi-square threshold >= 1")
+        if not 0.0 <= self.huber_k <= self.gate_chi2**0.5:
+            raise Invalid("huber_k", self.huber_k, "a threshold in [0, sqrt(gate_chi2)] σ")
+        if not 0.0 <= self.noise_alpha <= 1.0:
+            raise Invalid("noise_alpha", self.noise_alpha, "a value in [0, 1]")
+        if not self.noise_clip_chi2 >= 1.0:
+            raise Invalid("noise_clip_chi2", self.noise_clip_chi2, "a chi-square value >= 1")
+        if not self.noise_range >= 1.0:
+            raise Invalid("noise_range", self.noise_range, "a factor >= 1")
         if self.max_consecutive_outliers < 1:
             raise Invalid("max_consecutive_outliers", self.max_consecutive_outliers, "an int >= 1")
         check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
@@ -189,6 +210,12 @@ class CompensationParams:
     feedforward_damping: float = 1e-3
     #: Sliding window of the live predictor residual, s.
     residual_window_s: float = 10.0
+    #: Per-axis trust in the prediction from its live residuals
+    #: (:mod:`orion_daemon.motion.quality`): an axis' compensated motion is
+    #: scaled by ``min(1, trust_margin·D²/(D² + R²))`` (D²: the axis' motion,
+    #: R²: its prediction residual); below 2 it never does worse than no
+    #: compensation when the error is independent of the motion. 0 disables.
+    trust_margin: float = 1.5
     #: A new navigation fix moves the prediction at once; the change is blended
     #: in over this time (quintic, continuous in position and velocity) so the
     #: arm target has no steps at the navigation rate. 0 disables.
@@ -213,18 +240,42 @@ class CompensationParams:
     proportional_gain: float = 4.0
     #: proportional: derivative gain on the angle delta, s (0: a P speed controller).
     proportional_kd: float = 0.0
+    #: The output stage extrapolates a target along its feed-forward for at most
+    #: this many compensation periods past the target's stamp, then holds it
+    #: (feed-forward zero). A fresh target is up to one predictor period old
+    #: when made and is replaced one compensation period later: 2 covers that,
+    #: while a frozen target (predictor restarting, compensation task late)
+    #: never drives a joint open-loop.
+    max_extrapolation_periods: float = 2.0
+    #: COMP_SATURATED: the commanded tool pose misses the compensated target
+    #: by more than this (position, m, or orientation, rad). A solve held back
+    #: by the per-cycle rate bound by less is catching up, not saturated.
+    saturation_tolerance_m: float = 0.005
+    saturation_tolerance_rad: float = 0.0175
 
     def check(self) -> None:
         check_section("compensation", self)
         if not self.feedforward_damping >= 0.0:
             raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
         check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
+        if not 0.0 <= self.trust_margin < 2.0:
+            raise Invalid("trust_margin", self.trust_margin, "a factor in [0, 2) (0: off)")
         if not self.prediction_smoothing_s >= 0.0:
             raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
         if self.output not in ("ruckig", "proportional"):
             raise Invalid("output", self.output, "one of 'ruckig', 'proportional'")
         if not self.proportional_kd >= 0.0:
             raise Invalid("proportional_kd", self.proportional_kd, "a gain >= 0 s")
+        check_positive("saturation_tolerance_m", self.saturation_tolerance_m, "a tolerance > 0 m")
+        check_positive(
+            "saturation_tolerance_rad", self.saturation_tolerance_rad, "a tolerance > 0 rad"
+        )
+        if not 0.0 <= self.max_extrapolation_periods <= 10.0:
+            raise Invalid(
+                "max_extrapolation_periods",
+                self.max_extrapolation_periods,
+                "a number of compensation periods in [0, 10]",
+            )
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,6 +19,10 @@ from orion_daemon.motion.predict.base import (
     _usable,
 )
 
+#: Fixes an axis takes before its innovations estimate the fix noise (its
+#: start-up transient is not noise).
+NOISE_MATCH_AFTER = 4
+
 
 def _series_cs(x: float) -> tuple[float, float, float, float]:
     """``cos√x``, ``sin√x/√x`` and their derivatives in ``x``, valid for any sign of ``x``."""
@@ -78,8 +82,10 @@ class _AxisFilter:
         self.t = t
         self.x = x
         self.P = P
-        self.rejects = 0
         if fix:
+            # Only an accepted position fix ends a run of refused ones: a DVL
+            # update in between says nothing about whether the position jumped.
+            self.rejects = 0
             self.n += 1
 
 
@@ -314,6 +320,11 @@ class KalmanPredictor:
         self._var_z = tuple(
             (p.sigma_angle_rad if _IS_ANGLE[i] else p.sigma_position_m) ** 2 for i in range(N_AXES)
         )
+        # Live estimate of each axis' fix variance (a property of the sensor:
+        # kept across axis restarts, not across reset()).
+        self._var_live = list(self._var_z)
+        self._var_bounds = tuple((v, v * p.noise_range**2) for v in self._var_z)
+        self._last_y = [math.nan] * N_AXES  # previous innovation per axis (noise matching)
         self._var_dvl = p.sigma_velocity_mps**2
         self._prior = tuple(self._make_prior(i) for i in range(N_AXES))
         self._harmonic = p.model == "harmonic"
@@ -344,6 +355,35 @@ class KalmanPredictor:
 
     def reset(self) -> None:
         self._axes = self._make_axes()
+        self._var_live = list(self._var_z)
+        self._last_y = [math.nan] * N_AXES
+
+    def _match_noise(self, i: int, y: float, s: float, p00: float) -> float:
+        """Covariance matching of axis ``i``'s fix variance from consecutive innovations.
+
+        For white innovations ``E[(y_k − y_{k−1})²]/2 = E[y²] = P⁻ + R``. The
+        difference is used rather than ``y²`` itself because model error (motion
+        the filter does not capture) shows as slowly varying, correlated
+        innovations that cancel in the difference, while fix noise does not:
+        with ``y²`` a lagging filter reads its own lag as noise, believes the
+        fixes less and lags more (20 mm fixes, 10 cm circle at 5 cm/s, 5 Hz,
+        0.15 s ahead: ``y²`` 4.0 cm RMS, differences 1.5 cm, none 8.2 cm;
+        ``evaluate()``). Clipped at ``noise_clip_chi2``·S so an outlier barely
+        moves the estimate.
+        """
+        p = self.params
+        var = self._var_live[i]
+        prev = self._last_y[i]
+        self._last_y[i] = y
+        if math.isnan(prev) or self._axes[i].n < NOISE_MATCH_AFTER:
+            # Not converged yet: the state's own uncertainty dominates the
+            # innovation, which then says little about the fixes.
+            return var
+        d2 = min(0.5 * (y - prev) ** 2, p.noise_clip_chi2 * s)
+        lo, hi = self._var_bounds[i]
+        var = min(max(var + p.noise_alpha * (max(d2 - p00, 0.0) - var), lo), hi)
+        self._var_live[i] = var
+        return var
 
     @property
     def stats(self) -> PredictorStats:
@@ -390,10 +430,17 @@ class KalmanPredictor:
             x, P = ax.propagated(t - ax.t)
             if _IS_ANGLE[i]:
                 z = _unwrap_near(z, x[0])
-            y, s = _innovation(x, P, 0, z, self._var_z[i])
-            gated = y * y > p.gate_chi2 * s
+            var = self._var_live[i]
+            y, s = _innovation(x, P, 0, z, var)
+            nis = y * y / s
+            gated = nis > p.gate_chi2
+            if p.noise_alpha > 0.0:
+                var = self._match_noise(i, y, s, P[0][0])
             if p.adapt_alpha > 0.0:
-                ax.adapt(min(y * y / s, p.gate_chi2), p.adapt_alpha, p.adapt_limit)
+                ax.adapt(min(nis, p.gate_chi2), p.adapt_alpha, p.adapt_limit)
+            if not gated and p.huber_k > 0.0 and nis > p.huber_k * p.huber_k:
+                # Huber: believe a large innovation less, in proportion to its size
+                s = P[0][0] + var * math.sqrt(nis) / p.huber_k
             if gated and ax.rejects < p.max_consecutive_outliers:
                 outlier = True
             plans.append((i, z, x, P, y, s, gated))
@@ -410,13 +457,14 @@ class KalmanPredictor:
                     st.reinitialised += 1
                     if _IS_ANGLE[i]:
                         z = _unwrap_near(z, ax.x[0])
-                ax.start(t, z, self._prior[i])
+                ax.start(t, z, (self._var_live[i], *self._prior[i][1:]))
+                self._last_y[i] = math.nan
                 continue
             if gated:
                 # a run of outliers long enough to be believed: the position jumped
                 st.reinitialised += 1
                 ax.x, ax.P = x, P
-                ax.shift(z, self._var_z[i])
+                ax.shift(z, self._var_live[i])
                 ax.commit(t, ax.x, ax.P, fix=True)
             else:
                 x, P = _correct(x, P, 0, y, s)
