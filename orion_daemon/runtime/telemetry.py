@@ -69,8 +69,7 @@ def sample(daemon: Daemon) -> dict[str, Any]:
         "faults": status_names(bits),
         "fault_reason": daemon.fault_reason,
         "input_age_s": {
-            s: (None if (a := daemon.age(s, now)) is None else round(a, 4))
-            for s in daemon.timeouts
+            s: (None if (a := daemon.age(s, now)) is None else round(a, 4)) for s in daemon.timeouts
         },
         "rejected_total": daemon.edge.stats.rejected_total,
         "master_q": _vec(daemon.master_q),
