@@ -134,10 +134,12 @@ def mode_of(h: Harness) -> Mode:
 
 
 def give_position(h: Harness) -> None:
-    """Feedback frames, so the daemon knows where the arm is (hold is allowed)."""
+    """Feedback frames, so the daemon knows where the arm is, and the deadman pressed
+    (MASTER_AUX), so hold may be requested (docs/can-frames.md, the deadman)."""
     h.peer.send("arm", "feedback_a", [0.1, 0.8, -0.9])
     h.peer.send("arm", "feedback_b", [0.0, 0.4, 0.0])
     h.peer.send("arm", "feedback_aux", [0.02, 0.0])
+    h.peer.send("arm", "master_aux", [0.02, 0.0, 1.0])
 
 
 def probe_tunable(store: dict[str, float]) -> Tunable:

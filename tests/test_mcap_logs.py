@@ -87,16 +87,16 @@ def test_orion_replay_writes_mcap_of_inputs_and_produced_commands(tmp_path: Path
     assert (code, err.getvalue()) == (0, "")
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("replayed 7.990 s of log (4914 input frames)")
-    assert lines[-1] == f"wrote {4914 + 2997} frames, raw and decoded, to {mcap_path}"
+    assert lines[-1] == f"wrote {4914 + 2394} frames, raw and decoded, to {mcap_path}"
     msgs = list(read_mcap(mcap_path, log_time_order=False))
     counts: dict[str, int] = {}
     for m in msgs:
         counts[m.topic] = counts.get(m.topic, 0) + 1
     raw_inputs = sum(n for t, n in counts.items() if t.endswith("/frames") and "/replay/" not in t)
     raw_out = sum(n for t, n in counts.items() if t.endswith("/frames") and "/replay/" in t)
-    assert (raw_inputs, raw_out) == (4914, 2997)
+    assert (raw_inputs, raw_out) == (4914, 2394)
     replayed_cmd = {t: n for t, n in counts.items() if "/replay/" in t and "ARM_CMD" in t}
-    assert sorted(replayed_cmd.values()) == [799, 799, 1399]
+    assert sorted(replayed_cmd.values()) == [798, 798, 798]
     times = [m.log_time for m in msgs]
     assert times == sorted(times)
     modes = {m.message["Mode"] for m in msgs if m.topic.endswith("ARM_CMD_A")}

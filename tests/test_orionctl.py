@@ -137,6 +137,7 @@ def give_inputs(h: Harness) -> None:
     h.peer.send("arm", "feedback_a", [0.1, 0.8, -0.9])
     h.peer.send("arm", "feedback_b", [0.0, 0.4, 0.0])
     h.peer.send("arm", "feedback_aux", [0.02, 0.0])
+    h.peer.send("arm", "master_aux", [0.02, 0.0, 1.0])  # deadman pressed
 
 
 # ---------------------------------------------------------------- layout
@@ -240,6 +241,7 @@ async def test_status_against_the_daemon(channel_prefix: str, sock_path: Path) -
         await h.advance(0.45)
         h.peer.send("arm", "master_a", [0.1, 0.8, -0.9])
         h.peer.send("arm", "master_b", [0.0, 0.4, 0.0])
+        h.peer.send("arm", "master_aux", [0.02, 0.0, 1.0])
         await h.advance(0.05)
         fixed_timing(h)
         code, out, err = await orionctl(sock_path, "status")
@@ -281,7 +283,10 @@ async def test_status_json_is_the_result_object(channel_prefix: str, sock_path: 
         result = json.loads(out)
         assert out == json.dumps(result, indent=2) + "\n"
         snap = json.loads(json.dumps(h.daemon.snapshot()))  # the clock has not moved since
-        assert {k: v for k, v in result.items() if k != "control"} == snap
+        # the GC figures move between the two reads; tests/test_control.py checks them
+        assert {k: v for k, v in result.items() if k not in ("control", "gc")} == {
+            k: v for k, v in snap.items() if k != "gc"
+        }
         assert result["control"]["requests"] == 1
 
 

@@ -89,10 +89,10 @@ def test_fixture_replays_every_command_frame_exactly(tmp_path: Path, cfg: Config
         "origin 1700000000.000000 (one status period before the daemon's first heartbeat)"
     )
     assert lines[1] == "mode at 2.000000 s: compensated (scripted) ok: bypass -> compensated"
-    assert lines[2] == f"wrote 2997 frames to {out}"
+    assert lines[2] == f"wrote 2394 frames to {out}"
     assert lines[3] == (
-        "compare (exact payload, times within 0 µs): 2997 frame pairs (ARM_CMD_A 799, "
-        "ARM_CMD_B 799, ARM_CMD_AUX 1399), 0 mismatch(es), largest time difference 0 µs, "
+        "compare (exact payload, times within 0 µs): 2394 frame pairs (ARM_CMD_A 798, "
+        "ARM_CMD_B 798, ARM_CMD_AUX 798), 0 mismatch(es), largest time difference 0 µs, "
         "largest signal difference ARM_CMD_A 0 LSB, ARM_CMD_B 0 LSB, ARM_CMD_AUX 0 LSB"
     )
     # The written log is candump -L, the same frames and times as the recorded commands.
@@ -201,9 +201,13 @@ def test_record_replay_round_trip_on_the_virtual_bus(
     origin, _ = resolve_origin(log, run_cfg)
     assert origin == round(FIXTURE_EPOCH * US)
     res = replay(run_cfg, log, origin_us=origin, with_status=True)
+    # Scripted, the request is at the instant asked for; by the switch, the daemon acts
+    # on the master frame that carries the edge, within one master period of it.
+    period = run_cfg.can.master.period_s
     assert [(e.t_s, e.target, e.source, e.ok) for e in res.mode_events] == [
-        (2.0, "compensated", "switch" if by_switch else "scripted", True)
-    ]
+        (pytest.approx(2.0, abs=period + 1e-9) if by_switch else 2.0, "compensated",
+         "switch" if by_switch else "scripted", True)
+    ]  # fmt: skip
     recorded = log.outputs(with_status=True)
     assert any(mode_of(codec, f) == 1 for f in recorded)
     cmp = compare(recorded, res.produced, codec, origin)

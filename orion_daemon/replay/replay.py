@@ -309,7 +309,8 @@ async def replay_async(
         stop.set()
         for h in helpers:
             h.cancel()
-        await clock.settle()
+        # the daemon ends with a planned stop, which takes virtual time
+        await clock.run_down(runner.done, 1.0 / cfg.tasks.command_hz)
         port.close()
         await runner
         for h in helpers:

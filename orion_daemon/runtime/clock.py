@@ -99,6 +99,18 @@ class VirtualClock:
             if sum(pump() for pump in self._pumps) == 0:
                 return
 
+    async def run_down(self, done: Callable[[], bool], step: float, limit_s: float = 5.0) -> None:
+        """Advance time in ``step`` increments until ``done()``, for at most ``limit_s``.
+
+        A stopping daemon makes a planned stop before its ``run()`` returns, and
+        that stop takes (virtual) time: whoever stops one in virtual time runs
+        the clock down with this instead of waiting for a time that never comes.
+        """
+        t_end = self._now + limit_s
+        await self.settle()
+        while not done() and self._now < t_end:
+            await self.advance(step)
+
     async def advance(self, dt: float) -> None:
         """Advance virtual time by ``dt`` seconds."""
         await self.run_until(self._now + dt)

@@ -323,7 +323,8 @@ async def run_cosim_async(
         stop.set()
         if engager is not None and not engager.done():
             engager.cancel()
-        await clock.settle()
+        # the daemon ends with a planned stop, which takes virtual time
+        await clock.run_down(lambda: all(r.done() for r in runners), 1.0 / cfg.tasks.command_hz)
         # a runner that failed re-raises here; both end on the stop event
         await asyncio.gather(*runners)
         if engager is not None and not engager.cancelled():

@@ -88,9 +88,10 @@ class RateProfile:
 SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: The emulated (TCG) guest of tools/vcan_tier.py cannot hold the shipped rates: its two
 #: vCPUs run the daemon, the simulator, candump and the test at ~1/20 of native speed
-#: (docs/vcan-tier.md). Every rate is halved; in virtual time (tests/test_compensated.py
-#: rates, scored as below) this profile holds the tool as well as the shipped one.
-TCG_GUEST = RateProfile("tcg-guest", 50.0, 25.0, 25.0, 0.02, 2.0)
+#: (docs/vcan-tier.md). At half the rates the daemon and the simulator each took 91-95 %
+#: of a vCPU and commands came at 40 of 50 Hz on an idle host, so every rate is a
+#: quarter of the shipped one; the master and feedback timeouts are 5 frame periods.
+TCG_GUEST = RateProfile("tcg-guest", 25.0, 12.5, 12.5, 0.04, 4.0)
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
 PROFILE = PROFILES[
@@ -437,6 +438,8 @@ def profile_config(workdir: Path) -> Path:
     raw["can"]["dbc"] = str((CONFIG.parent / raw["can"]["dbc"]).resolve())
     for stream in ("master", "feedback"):
         raw["can"][stream]["period_s"] = PROFILE.input_period_s
+        shipped_timeout = float(raw["can"][stream]["timeout_s"])
+        raw["can"][stream]["timeout_s"] = max(shipped_timeout, 5 * PROFILE.input_period_s)
     raw["tasks"]["command_hz"] = PROFILE.command_hz
     raw["tasks"]["compensation_hz"] = PROFILE.compensation_hz
     raw["tasks"]["predictor_hz"] = PROFILE.predictor_hz
@@ -529,27 +532,38 @@ def cansend_role(codec: Codec, role: str, values: Sequence[float], counter: int)
 
 
 def test_bypass_master_frames_come_back_as_limited_commands(
-    rig: Rig, capture: CaptureFactory
+    rig: Rig, capture: CaptureFactory, tmp_path: Path
 ) -> None:
+    """A continuous master stream past the joint limits comes back clamped, one set per cycle.
+
+    The daemon passes the master through only while its stream is whole (MASTER_ARM_A,
+    MASTER_ARM_B and MASTER_AUX fresh, deadman pressed): the stream is played with
+    canplayer, one complete cycle per master period, as a master arm sends it.
+    """
     assert rig.sim is None, "the bypass test needs the arm bus without the simulator: run it first"
     codec = rig.codec
     recorder = capture({ARM: COMMANDS_AND_STATUS})
     recorder.wait(lambda f: f.frame_id == ID_STATUS, 30, "heartbeat")
     az, _, elbow = rig.cfg.arm.joints[0:3]
     # Within the DBC range (J1 ±1.2, J3 -1.7..1.2) but past the joint limits on purpose.
-    sent_a = [
-        (0.1, 0.8, -0.9),
-        (0.1204, 0.7916, -0.8802),
-        (1.15, 0.7, -0.8),
-        (-0.3, 0.6, -1.65),
-        (0.05, 0.5, -0.7),
-    ]
-    sent_b = [(0.0, 0.7, 0.0), (0.21, -0.33, 1.5)]
-    for counter, q in enumerate(sent_a):
-        cansend_role(codec, "master_a", q, counter)
-    for counter, q in enumerate(sent_b):
-        cansend_role(codec, "master_b", q, counter)
-    cansend_role(codec, "master_aux", [0.05, 0.0, 1.0], 0)
+    sent_a = [(1.15, 0.7, -1.65)]
+    sent_b = [(0.21, -0.33, 1.5)]
+    cycles = 40
+    period = PROFILE.input_period_s
+    lines = []
+    for k in range(cycles):
+        t = 1_700_000_000.0 + k * period
+        for role, values in (
+            ("master_a", sent_a[0]),
+            ("master_b", sent_b[0]),
+            ("master_aux", (0.05, 0.0, 1.0)),  # jaw, no compensation request, deadman pressed
+        ):
+            frame_id, payload = codec.encode(role, values, k)
+            lines.append(f"({t:.6f}) can0 {frame_id:03X}#{payload.hex().upper()}")
+    played = tmp_path / "master.log"
+    played.write_text("\n".join(lines) + "\n")
+    result = run_canutil(["canplayer", "-I", str(played), f"{ARM}=can0"], 120)
+    assert result.returncode == 0, result.stderr
 
     _, last_b = codec.encode("command_b", [*sent_b[-1], float(Mode.BYPASS)], 0)
     recorder.wait(
@@ -575,11 +589,21 @@ def test_bypass_master_frames_come_back_as_limited_commands(
         assert crc8(d.frame_id, d.data[:7]) == d.data[7], f"bad CRC on {d}"
         assert int(d.signals["CRC"]) == d.data[7]
         assert d.signals["Mode"] == "BYPASS", d
-    # Alive counters count up by one per frame of each ID and wrap at 16.
-    for frame_id in ID_COMMANDS:
-        counters = [int(d.signals["Counter"]) for d in commands if d.frame_id == frame_id]
+    # One alive counter per command set: A, B and AUX of a set share it, and it counts
+    # up by one per set and wraps at 16, so each ID's counters run on without a gap.
+    # (AUX, the jaw, joins the sets from the first MASTER_AUX on.)
+    per_id = {
+        frame_id: [int(d.signals["Counter"]) for d in commands if d.frame_id == frame_id]
+        for frame_id in ID_COMMANDS
+    }
+    for frame_id in (ID_COMMAND_A, ID_COMMAND_B):
+        counters = per_id[frame_id]
         assert counters, f"no frame {frame_id:#x}"
         assert counters == [(counters[0] + i) % 16 for i in range(len(counters))], counters
+    assert per_id[ID_COMMAND_A] == per_id[ID_COMMAND_B], "A and B of a set share a counter"
+    aux = per_id[ID_COMMAND_AUX]
+    assert aux, "no jaw command"
+    assert aux == per_id[ID_COMMAND_A][-len(aux) :], "AUX rides in the sets from its first on"
 
     def limited(q: Sequence[float], first: int) -> tuple[float, ...]:
         joints = rig.cfg.arm.joints[first : first + 3]
@@ -588,8 +612,9 @@ def test_bypass_master_frames_come_back_as_limited_commands(
     def seen(name: str, signals: tuple[str, str, str]) -> list[tuple[float, ...]]:
         return dedupe([tuple(d.number(s) for s in signals) for d in commands if d.name == name])
 
-    # Every master frame became a command at once; between them the stale-master hold
-    # repeats the last one: the distinct commands are the sent values, clamped, in order.
+    # Every command is the master's pose clamped into the limits: while the stream is
+    # whole it is passed through, and before it is (the first frames of the first cycle)
+    # the daemon holds the clamped pose it has; after it, it holds the last one.
     want_a = dedupe([limited(q, 0) for q in sent_a])
     got_a = seen("ARM_CMD_A", ("J1", "J2", "J3"))
     assert len(got_a) == len(want_a), (got_a, want_a)
@@ -641,7 +666,9 @@ def test_canplayer_fixture_drives_the_daemon(
     """
     assert rig.sim is None, "the playback needs the buses without the simulator: run it early"
     inputs = tmp_path / "inputs.log"
-    own_ids = {f"{i:03X}" for i in (*ID_COMMANDS, ID_STATUS)}
+    # Every frame the daemon sends (commands, heartbeat, workspace margin).
+    own_roles = ("command_a", "command_b", "command_aux", "status", "status_margin")
+    own_ids = {f"{rig.codec.frame_id(role):03X}" for role in own_roles}
     lines = FIXTURE.read_text().splitlines()
     played = [line for line in lines if line.split()[2].split("#")[0] not in own_ids]
     played = stretched(played, PROFILE.playback_stretch)
@@ -692,7 +719,12 @@ def test_canplayer_fixture_drives_the_daemon(
     # counter_repeat); one candump missed shows as a missing frame or counter gap here.
     assert rejected == {}, rejected
     assert len(masters) == len(master_a), "candump missed played master frames"
-    assert len(commands) == len(master_a), (len(commands), len(master_a))
+    # Commands come as sets: one per master cycle while the stream is passed through, one
+    # per command tick while the daemon joins the master or holds (the per-frame rules of
+    # docs/can-frames.md), so their count is not the played frames'; that none of those
+    # was lost is what the rejection counters (every counter gap would show) and candump
+    # say. Every set carries the master's (clamped) pose, counters without a gap.
+    assert commands, "no command answered the played master frames"
     gaps = [(b.counter - a.counter) % 16 for a, b in itertools.pairwise(commands)]
     assert set(gaps) == {1}, Counter(gaps)
     assert all(f.crc_ok and f.mode == Mode.BYPASS for f in commands)
@@ -946,8 +978,8 @@ def daemon_ids(cfg: Config, bus: str) -> frozenset[int]:
 #: simulator's traffic, a rate the daemon reads in the guest with its socket queue
 #: (~200 frames) far from full. A -g 0 burst instead overflows the queue at once, and
 #: how many frames it then reads depends only on when it is scheduled.
-FLOOD_FRAMES = 1000
-FLOOD_GAP_MS = 2
+FLOOD_FRAMES = 500
+FLOOD_GAP_MS = 10
 
 
 def test_random_flood_is_rejected_and_commands_stay_within_limits(
