@@ -725,7 +725,14 @@ def test_canplayer_fixture_drives_the_daemon(
     # was lost is what the rejection counters (every counter gap would show) and candump
     # say. Every set carries the master's (clamped) pose, counters without a gap.
     assert commands, "no command answered the played master frames"
-    gaps = [(b.counter - a.counter) % 16 for a, b in itertools.pairwise(commands)]
+    # One counter per command set (A, B and AUX of a set share it): in time order the
+    # sets' counters run on by one. (A set may lack its A frame when a master cycle's
+    # frames straddle the set's close, so the sets are read from all three IDs.)
+    in_window = [
+        f for f in frames if f.frame_id in ID_COMMANDS and commands[0].t <= f.t <= commands[-1].t
+    ]
+    sets = [k for k, _ in itertools.groupby(f.counter for f in in_window)]
+    gaps = [(b - a) % 16 for a, b in itertools.pairwise(sets)]
     assert set(gaps) == {1}, Counter(gaps)
     assert all(f.crc_ok and f.mode == Mode.BYPASS for f in commands)
     assert {tuple(f.data[0:6]) for f in commands} == q_master
