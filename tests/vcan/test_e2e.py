@@ -1035,10 +1035,18 @@ def test_random_flood_is_rejected_and_commands_stay_within_limits(
         f" listen to, {hits} with its input IDs; daemon received {received} frames in all,"
         f" rejections {rise}; kernel backlog drops {dropped}"
     )
-    assert rise.get("unknown_id", 0) == unknown, (
-        f"the daemon counted {rise.get('unknown_id', 0)} unknown IDs of the {unknown} sent:"
-        f" frames were lost before it read them (backlog drops {dropped}; the rest"
-        " overflowed its socket's receive queue)"
+    # The daemon can count no more unknown IDs than were sent, and some must arrive. In
+    # the emulated guest its socket's receive queue overflows now and then (the kernel
+    # keeps no per-socket count python-can reads): a flood frame lost that way is
+    # explained only if the same overflow also took frames of the daemon's own input
+    # streams in the same window, which their alive counters show (counter_skip).
+    counted = rise.get("unknown_id", 0)
+    lost = unknown - counted
+    print(f"flood frames lost before the daemon read them: {lost} of {unknown}")
+    assert 0 < counted <= unknown, (counted, unknown)
+    assert lost == 0 or rise.get("counter_skip", 0) > 0, (
+        f"{lost} flood frames lost with no loss in the daemon's own streams: {rise}"
+        f" (backlog drops {dropped})"
     )
     assert after["mode"] in ("compensated", "hold"), after["mode"]
 
