@@ -61,15 +61,17 @@ def vehicle_motion(t: float) -> tuple[float, ...]:
 class LinkFault:
     """Fault injection on one of the daemon's (virtual) buses: the link goes down.
 
-    While down, a send fails as SocketCAN's does (``CanOperationError``,
-    errno ENETDOWN), the first receive raises the same error once, and frames
-    sent by the peer are lost.
+    As SocketCAN does it: while down, a send fails (``CanOperationError``, errno
+    ENETDOWN), the first receive raises the same error once, frames the peer
+    sends are lost, and the frames already queued on the socket when the link
+    went down stay there and are read after the error.
     """
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
         self.down = False
         self._rx_error_pending = False
+        self._queued: list[can.Message] = []
         self._send = bus.send
         self._recv = bus.recv
         bus.send = self.send  # type: ignore[method-assign]
@@ -78,6 +80,9 @@ class LinkFault:
     def set_down(self, down: bool) -> None:
         self.down = down
         self._rx_error_pending = down
+        if down:
+            while (msg := self._recv(0)) is not None:
+                self._queued.append(msg)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.down:
@@ -85,13 +90,15 @@ class LinkFault:
         self._send(msg, timeout)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.down and self._rx_error_pending:
+            self._rx_error_pending = False
+            raise can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)
+        if self._queued:
+            return self._queued.pop(0)
         if not self.down:
             return self._recv(timeout)
         while self._recv(0) is not None:  # lost on the dead link
             pass
-        if self._rx_error_pending:
-            self._rx_error_pending = False
-            raise can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)
         return None
 
 
@@ -439,12 +446,23 @@ async def deadman_compensated(prefix: str) -> tuple[Figures, Rig]:
         ), rig
 
 
-async def link_down(prefix: str, compensated: bool) -> tuple[Figures, Rig, list[str]]:
-    """The arm bus's link down for 2.4 s (sends fail with ENETDOWN), then up again."""
+async def link_down(
+    prefix: str, compensated: bool, queued: int = 0
+) -> tuple[Figures, Rig, list[str]]:
+    """The arm bus's link down for 2.4 s (sends fail with ENETDOWN), then up again.
+
+    ``queued``: master cycles the daemon has not read yet when the link goes down
+    (they stay on its socket and are read after the error, as on SocketCAN).
+    """
     cfg = load_test_config()
     async with Harness(cfg, prefix) as h:
         rig = await (start_compensated(h) if compensated else start_bypass(h))
         fault = LinkFault(h.daemon.edge._buses["arm"])
+        q = rig.master(rig.t)
+        for _ in range(queued):
+            rig._send("master_a", q[0:3])
+            rig._send("master_b", q[3:6])
+            rig._send("master_aux", [0.02, 0.0, 1.0])
         fault.set_down(True)
         onset = len(rig.ticks)
         await rig.step(240)

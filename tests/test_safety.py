@@ -179,6 +179,27 @@ async def test_link_down_sets_and_clears_bus_error_logged_once(channel_prefix: s
     assert fault["errno_name"] == "ENETDOWN"
 
 
+async def test_frames_queued_when_the_link_goes_down_do_not_clear_the_fault(
+    channel_prefix: str,
+) -> None:
+    """SocketCAN hands over the frames queued before the outage after its ENETDOWN:
+    they must not end the fault (which the next failing send would set again)."""
+    with capture_logs() as logs:
+        fig, _rig, left = await faults.link_down(channel_prefix, compensated=False, queued=5)
+    assert_targets(fig)
+    assert left == []
+    events = [e["event"] for e in logs]
+    for event in ("can_bus_fault", "can_tx_fault", "can_tx_recovered", "can_bus_recovered"):
+        assert events.count(event) == 1, (event, events.count(event))
+    recovered = next(e for e in logs if e["event"] == "can_bus_recovered")
+    assert recovered["by"] in ("frame sent", "frame received"), recovered
+    # One hold for the outage and one join after it (the last hold is the exit's).
+    holds = [e["reason"] for e in logs if e["event"] == "bypass_holding"]
+    assert holds[:-1] == ["bus fault: arm ENETDOWN"], holds
+    joins = [e["joining"] for e in logs if e["event"] == "bypass_joining_master"]
+    assert joins == [False, True], joins
+
+
 async def test_tx_outage_while_compensating_resumes_without_a_step(channel_prefix: str) -> None:
     fig, rig, left = await faults.link_down(channel_prefix, compensated=True)
     assert_targets(fig)

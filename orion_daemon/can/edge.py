@@ -14,7 +14,12 @@ error-passive (SocketCAN error frames), is in :attr:`CanEdge.bus_faults`
 until it works again (a frame received or sent, or the controller reporting
 "restarted"/"active"); a bus on which a send failed (link down, TX buffer
 full: ENOBUFS) is in :attr:`CanEdge.tx_faults` until a send succeeds. Each
-state change is logged once, as a JSON event with the errno.
+state change is logged once, as a JSON event with the errno. When a link goes
+down the kernel keeps the frames already queued on the socket and hands them
+over after the error: those were received before the outage and prove nothing
+about the link, so only a frame the kernel stamped after the link fault began
+ends it (otherwise the fault would flap, set by each failing send and cleared
+by each stale frame, for as long as the queue lasts).
 
 In virtual time (tests, the in-process simulator) a bus must not deliver from
 a thread, so :meth:`CanEdge.pump` drains every bus synchronously instead; the
@@ -205,6 +210,9 @@ class CanEdge:
         #: bus -> errno name of the failing send, until a send on it succeeds.
         self.tx_faults: dict[str, str] = {}
         self._tx_failed_since: collections.Counter[str] = collections.Counter()
+        #: bus -> wall time its link fault began (the clock of the kernel's receive
+        #: timestamps): frames stamped before it were queued before the outage.
+        self._link_fault_t: dict[str, float] = {}
 
     # --------------------------------------------------------------- lifecycle
     def open(self) -> None:
@@ -266,7 +274,9 @@ class CanEdge:
         try:
             if msg.is_error_frame:
                 self._controller_state(bus, msg)
-            elif self.bus_faults.get(bus, "error_passive") != "error_passive":
+            elif self.bus_faults.get(bus, "error_passive") != "error_passive" and (
+                self._received_since_link_fault(bus, msg)
+            ):
                 # An error-passive controller still receives; anything else is over.
                 self._bus_recovered(bus, "frame received")
             result = self._decode(bus, msg)
@@ -316,10 +326,20 @@ class CanEdge:
         code = error_number(exc)
         self._bus_fault(bus, _errno_name(code) or "receive_error", code, str(exc))
 
+    def _received_since_link_fault(self, bus: str, msg: can.Message) -> bool:
+        """Whether ``msg`` reached the socket after the bus's link fault began.
+
+        A frame without a kernel timestamp counts as new.
+        """
+        began = self._link_fault_t.get(bus)
+        return began is None or not msg.timestamp or float(msg.timestamp) > began
+
     def _bus_fault(self, bus: str, what: str, code: int | None, error: str) -> None:
         if bus in self.bus_faults:
             return
         self.bus_faults[bus] = what
+        if code in LINK_ERRNOS:
+            self._link_fault_t[bus] = time.time()
         self._log.warning(
             "can_bus_fault", bus=bus, fault=what, errno=code, errno_name=_errno_name(code),
             error=error,
@@ -327,6 +347,7 @@ class CanEdge:
 
     def _bus_recovered(self, bus: str, how: str) -> None:
         what = self.bus_faults.pop(bus, None)
+        self._link_fault_t.pop(bus, None)
         if what is not None:
             self._log.info("can_bus_recovered", bus=bus, fault=what, by=how)
 
