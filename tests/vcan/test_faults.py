@@ -65,9 +65,12 @@ OUTAGES = 2
 #: How long the link stays down, from ``ip link set down``: long enough for the
 #: master timeout, many failed command ticks and a few heartbeats.
 OUTAGE_S = 2.0
-#: Status polls over the control socket: often enough to time the detection to a
-#: tenth of a second, seldom enough to leave the guest's CPUs to the daemon.
-POLL_S = 0.1
+#: Status polls over the control socket (each one builds the daemon's whole
+#: snapshot): seldom, to leave the guest's CPUs to the daemon. The figures are
+#: timed from the daemon's own log, not from the polls.
+POLL_S = 0.25
+#: After the fault shows, the link stays down at least this long, polled throughout.
+HELD_DOWN_S = 1.0
 DETECT_TIMEOUT = 10.0
 RECOVER_TIMEOUT = 20.0
 POSE_A = (0.0, 0.6, -0.8, 0.0, 0.9, 0.0)
@@ -197,18 +200,51 @@ def wall(event: dict[str, Any]) -> float:
 
 @dataclass
 class Outage:
-    down_t: float  # wall time (the kernel's receive timestamps' clock) before `ip link down`
+    """One outage's times (wall clock: the kernel's receive timestamps' and the log's)."""
+
+    down_t: float  # before `ip link set down`
     to_pose: tuple[float, ...]
-    down_done_t: float = 0.0  # ... once it returned
-    up_t: float = 0.0  # ... before `ip link up`
-    detect_s: float = 0.0  # ip link down -> status shows BUS_ERROR and TX_ERROR
-    event_s: float = 0.0  # ip link down -> the can_bus_fault event's timestamp
-    clear_s: float = 0.0  # ip link up -> BUS_ERROR, TX_ERROR and MASTER_STALE clear
-    join_s: float = 0.0  # ip link up -> passing the master's new pose through
+    down_done_t: float = 0.0  # once it returned
+    up_t: float = 0.0  # before `ip link set up`
+    up_done_t: float = 0.0  # once it returned
+    seen_t: float = 0.0  # the first status poll with BUS_ERROR and TX_ERROR
+    clear_t: float = 0.0  # the first status poll with them (and MASTER_STALE) clear
+    joined_t: float = 0.0  # the first status poll passing the master's new pose through
     polls_down: int = 0
     polls_without_fault: list[list[str]] = field(default_factory=list)
     first_step_vdt: float = 0.0
     max_step_vdt: float = 0.0
+
+    def events(self, log: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The log events from the outage to the master's pose passed through."""
+        return [e for e in log if self.down_t - 0.5 <= wall(e) <= self.joined_t]
+
+    def figures(self, log: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        """Times from the daemon's log: detection from `ip link set down` returning,
+        recovery from `ip link set up` returning (its events may precede either)."""
+
+        def first(name: str, after: float) -> float | None:
+            t = next((wall(e) for e in self.events(log) if e["event"] == name), None)
+            return None if t is None else round(t - after, 3)
+
+        names = [e["event"] for e in self.events(log)]
+        return {
+            "ip_down_s": round(self.down_done_t - self.down_t, 3),
+            "bus_fault_s": first("can_bus_fault", self.down_done_t),
+            "tx_fault_s": first("can_tx_fault", self.down_done_t),
+            "holding_s": first("bypass_holding", self.down_done_t),
+            "status_shows_s": round(self.seen_t - self.down_done_t, 3),
+            "ip_up_s": round(self.up_done_t - self.up_t, 3),
+            "bus_recovered_s": first("can_bus_recovered", self.up_done_t),
+            "tx_recovered_s": first("can_tx_recovered", self.up_done_t),
+            "passthrough_s": first("bypass_passthrough", self.up_done_t),
+            "status_clear_s": round(self.clear_t - self.up_done_t, 3),
+            "holds": names.count("bypass_holding"),
+            "joins": names.count("bypass_joining_master"),
+            "polls_down": self.polls_down,
+            "first_step_vdt": round(self.first_step_vdt, 3),
+            "max_step_vdt": round(self.max_step_vdt, 3),
+        }
 
 
 def record_figures(test: str, figures: dict[str, Any]) -> None:
@@ -237,7 +273,7 @@ def recovery_steps(cfg: Config, codec: Codec, frames: Sequence[Frame], outage: O
     dt = 1.0 / cfg.tasks.command_hz
     quantum = 2 * Q_STEP
     first_step, max_step = 0.0, 0.0
-    end = outage.up_t + outage.join_s + 1.0
+    end = outage.joined_t + 0.5
     for frame_id, first in ((ID_COMMAND_A, 0), (ID_COMMAND_B, 3)):
         tick = vmax[first : first + 3] * dt
         halves = command_halves(codec, frames, frame_id)
@@ -313,18 +349,21 @@ class LinkRig:
                 DETECT_TIMEOUT,
                 "BUS_ERROR and TX_ERROR, holding, while the link is down",
             )
-            outage.detect_s = time.time() - outage.down_t
+            outage.seen_t = time.time()
             since = outage.down_t - 0.5
-            fault = wait_until(
-                lambda: self.fault_event(since), DETECT_TIMEOUT, what="a can_bus_fault event"
+            wait_until(
+                lambda: self.fault_event(since),
+                DETECT_TIMEOUT,
+                what="a can_bus_fault event",
+                interval=POLL_S,
             )
-            outage.event_s = wall(fault) - outage.down_t
             # The operator's view once per outage; then the fault must last as long as
             # the link is down: every poll until then shows it (it must not flap).
             cli = orionctl_status(self.sock)
             assert set(cli["faults"]) >= LINK_BITS, cli["faults"]
             assert cli["bus_faults"] == {"arm": "ENETDOWN"}, cli["bus_faults"]
-            while time.time() - outage.down_t < OUTAGE_S:
+            until = max(outage.down_t + OUTAGE_S, time.time() + HELD_DOWN_S)
+            while time.time() < until:
                 snap = status(self.sock)
                 outage.polls_down += 1
                 if not set(snap["faults"]) >= LINK_BITS or not snap["bypass_holding"]:
@@ -333,38 +372,36 @@ class LinkRig:
         finally:
             outage.up_t = time.time()
             up = ip_link("up")
+            outage.up_done_t = time.time()
         assert up.returncode == 0, up.stderr
         self.poll(
             lambda s: not {*LINK_BITS, "MASTER_STALE"} & set(s["faults"]),
             RECOVER_TIMEOUT,
             "BUS_ERROR, TX_ERROR and MASTER_STALE cleared once the link is up",
         )
-        outage.clear_s = time.time() - outage.up_t
+        outage.clear_t = time.time()
         snap = self.poll(joined(to_pose), RECOVER_TIMEOUT, "bypass joined the master's new pose")
-        outage.join_s = time.time() - outage.up_t
+        outage.joined_t = time.time()
         assert snap["bus_faults"] == {}, snap["bus_faults"]
         assert snap["tx_faults"] == {}, snap["tx_faults"]
         return outage
 
 
 def figures_of(
-    outages: Sequence[Outage], bus_events: Sequence[dict[str, Any]], master: Master, runtime: float
+    outages: Sequence[Outage],
+    log: Sequence[dict[str, Any]],
+    master: Master,
+    times: dict[str, float],
 ) -> dict[str, Any]:
+    bus_events = [e for e in log if e["event"] in BUS_EVENTS]
     return {
         "profile": PROFILE.name,
-        "outages": len(outages),
         "outage_s": OUTAGE_S,
-        "detect_s": [round(o.detect_s, 3) for o in outages],
-        "event_s": [round(o.event_s, 3) for o in outages],
-        "clear_s": [round(o.clear_s, 3) for o in outages],
-        "join_s": [round(o.join_s, 3) for o in outages],
-        "first_step_vdt": [round(o.first_step_vdt, 3) for o in outages],
-        "max_step_vdt": [round(o.max_step_vdt, 3) for o in outages],
         "fault_events": sum(e["event"] in ("can_bus_fault", "can_tx_fault") for e in bus_events),
         "bus_events": len(bus_events),
-        "polls_down": [o.polls_down for o in outages],
-        "master_sends_failed": master.failed,
-        "runtime_s": round(runtime, 1),
+        "master_frames": {"sent": master.sent, "failed": master.failed},
+        **{k: round(v, 1) for k, v in times.items()},
+        "outages": [o.figures(log) for o in outages],
     }
 
 
@@ -377,6 +414,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
     cfg = load_config(config_path)
     codec = Codec.from_config(cfg)
     sock = tmp_path / "control.sock"
+    started = time.monotonic()
     daemon = spawn(
         "orion-daemon",
         *("--config", str(config_path), "--interface", "socketcan"),
@@ -385,6 +423,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
         cwd=REPO,
     )
     daemon.wait_for_output('"daemon_started"', timeout=START_TIMEOUT, stream="stderr")
+    times = {"daemon_up_s": time.monotonic() - started}
     wait_until(sock.exists, 30, what=f"the control socket {sock}")
     # candump -D: stay through the outage (by default it exits when a link goes down).
     dump = dump_to_file(
@@ -392,13 +431,13 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
         *("-D", f"{ARM},{ID_COMMAND_A:03X}:7FE,{ID_STATUS:03X}:7FF"),
         ready=(f" {ARM} {ID_COMMAND_B:03X}#",),
     )
-    started = time.monotonic()
     rig = LinkRig(daemon, sock, master)
     rig.poll(joined(POSE_A), 60, "bypass passing the master through at pose A")
+    times["ready_s"] = time.monotonic() - started
     outages = [rig.outage(POSE_B if n % 2 == 0 else POSE_A) for n in range(OUTAGES)]
     cli = orionctl_status(sock)
     assert not LINK_BITS & set(cli["faults"]), cli["faults"]
-    runtime = time.monotonic() - started
+    times["runtime_s"] = time.monotonic() - started
     frames = dumped_frames(dump)
     rig.assert_alive()
     daemon.send_signal(signal.SIGTERM)
@@ -408,7 +447,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
         recovery_steps(cfg, codec, frames, outage)
     events = [json.loads(line) for line in result.stderr.splitlines()]  # every line is JSON
     bus_events = [e for e in events if e["event"] in BUS_EVENTS]
-    figures = figures_of(outages, bus_events, master, runtime)
+    figures = figures_of(outages, events, master, times)
     print(f"\nlink down/up ({PROFILE.name}): {json.dumps(figures)}")
     record_figures("link_down_up", figures)
 
@@ -422,7 +461,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
     # Each state change once per outage, with the errno: no flapping.
     compact = [(e["event"], e.get("bus"), e.get("errno_name"), e.get("by")) for e in bus_events]
     for o in outages:
-        window = [e["event"] for e in bus_events if o.down_t - 0.5 <= wall(e) <= o.up_t + o.join_s]
+        window = [e["event"] for e in o.events(bus_events)]
         assert sorted(window) == sorted(BUS_EVENTS), (window, compact[:40])
     for name in BUS_EVENTS:
         assert [e["event"] for e in bus_events].count(name) == OUTAGES, (name, compact[:40])
