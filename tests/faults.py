@@ -33,7 +33,7 @@ import can
 import numpy as np
 
 from orion_daemon.core.modes import Mode, Status
-from orion_daemon.core.records import CommandAux, CommandHalf
+from orion_daemon.core.records import CommandAux, CommandHalf, InputsRecord
 from tests.harness import Harness, load_test_config
 
 Q_STEP = 0.0002  # joint resolution on the wire
@@ -151,6 +151,8 @@ class Rig:
         # Every command set the daemon got onto the bus: (counter, its command q
         # unquantised, as the daemon held it after the set's last frame).
         self.out: list[tuple[int, tuple[float, ...]]] = []
+        #: The latest DAEMON_INPUTS the daemon sent (which input frames it reports missing).
+        self.inputs: InputsRecord | None = None
         edge = h.daemon.edge
         send = edge.send
         command_ids = {
@@ -212,6 +214,8 @@ class Rig:
                     sets.append((rec.counter, (role,)))
                 elif isinstance(rec, CommandAux):
                     sets.append((rec.counter, ("command_aux",)))
+                elif isinstance(rec, InputsRecord):
+                    self.inputs = rec
             now = self.h.clock.now()
             full = None if None in self._cmd else tuple(float(x) for x in self._cmd)  # type: ignore[arg-type]
             cq = None if d.command_q is None else tuple(d.command_q)
@@ -381,6 +385,7 @@ async def missing_frame(prefix: str, role: str = "master_a") -> tuple[Figures, R
             for f in h.daemon.snapshot()["stale_frames"]
             if f["frame"].startswith("MASTER")
         ]
+        on_bus = [] if rig.inputs is None else list(rig.inputs.missing)
         rig.send_roles.add(role)
         recovery = len(rig.ticks) - 1
         await rig.step(300)
@@ -392,6 +397,7 @@ async def missing_frame(prefix: str, role: str = "master_a") -> tuple[Figures, R
             recovery,
             cfg.can.master.timeout_s,
             reported_missing=missing,
+            missing_on_bus=on_bus,
         ), rig
 
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orion_daemon.can.codec import ROLE_SIGNALS, Codec, CounterCheck, Reason, Rejected
+from orion_daemon.can.codec import INPUT_BITS, ROLE_SIGNALS, Codec, CounterCheck, Reason, Rejected
 from orion_daemon.can.crc import crc8, crc8_j1850
 from orion_daemon.config.load import load_config
 from orion_daemon.config.model import FrameNames
@@ -19,6 +19,7 @@ from orion_daemon.core.records import (
     ArmFeedbackHalf,
     CommandAux,
     CommandHalf,
+    InputsRecord,
     MarginRecord,
     MasterArmHalf,
     MasterAux,
@@ -88,6 +89,8 @@ def _flatten(rec: object) -> list[float]:
             return [s.mode, s.faults, s.age_master, s.age_feedback, s.age_nav, s.rejects]
         case MarginRecord() as m:
             return [*m.margin_m, *m.correction_m, float(m.closest)]
+        case InputsRecord(missing=missing):
+            return [float(role in missing) for role, _ in INPUT_BITS]
     raise AssertionError(rec)
 
 

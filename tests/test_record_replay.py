@@ -16,12 +16,11 @@ import pytest
 
 from orion_daemon.can.codec import Codec
 from orion_daemon.can.crc import crc8
-from orion_daemon.config.model import Config, OperatorConfig
+from orion_daemon.config.model import STATUS_ROLES, Config, OperatorConfig
 from orion_daemon.replay import record_cmd
 from orion_daemon.replay.compare import compare
 from orion_daemon.replay.log import (
     FIXTURE_EPOCH,
-    STATUS_ROLES,
     US,
     LogFrame,
     ReplayLog,

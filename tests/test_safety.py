@@ -55,6 +55,10 @@ async def test_one_missing_frame_id_is_reported_by_name_within_its_timeout(
     fig, _rig = await faults.missing_frame(channel_prefix, "master_a")
     assert_targets(fig)
     assert fig.notes["reported_missing"] == ["MASTER_ARM_A"]
+    # DAEMON_INPUTS names it on the bus too (this rig sends no feedback: missing too).
+    on_bus = fig.notes["missing_on_bus"]
+    assert [r for r in on_bus if r.startswith("master")] == ["master_a"], on_bus
+    assert {"feedback_a", "feedback_b", "feedback_aux"} <= set(on_bus), on_bus
     # No command for the frozen half while it was missing: ARM_CMD_A held, like B.
     for role in ("master_b", "master_aux"):
         fig_b, _ = await faults.missing_frame(channel_prefix + role, role)

@@ -62,6 +62,10 @@ CONSOLE_TAIL_LINES = 200
 SYSTEM_PATH = "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
 
 
+#: The tests' measured figures, one JSON object per line (tests/vcan/test_e2e.py).
+FIGURES_FILE = "figures.jsonl"
+
+
 def log(message: str) -> None:
     print(f"vcan tier: {message}", flush=True)
 
@@ -139,6 +143,16 @@ def prepare_host_links() -> tuple[list[str], str]:
     return created, ""
 
 
+def print_figures(path: Path) -> None:
+    """Print the figures the tier's tests measured (``VCAN_TIER_FIGURES``, JSON lines)."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return
+    for line in lines:
+        log(f"figures {line}")
+
+
 def remove_host_links(names: Sequence[str]) -> None:
     for name in names:
         run_quiet(["ip", "link", "delete", name])
@@ -148,9 +162,11 @@ def run_on_host(pytest_args: Sequence[str], created: Sequence[str]) -> int:
     timeout = env_float("VCAN_TIER_TIMEOUT", 1200.0)
     log(f"host kernel has vcan; running on {', '.join(CHANNELS)} directly")
     started = time.monotonic()
+    figures = Path(tempfile.mkdtemp(prefix="vcan-tier-")) / FIGURES_FILE
+    env = {**os.environ, "VCAN_TIER_FIGURES": str(figures)}
     try:
         proc = subprocess.Popen(
-            [*pytest_base_args(), *pytest_args], cwd=REPO, stdin=subprocess.DEVNULL
+            [*pytest_base_args(), *pytest_args], cwd=REPO, env=env, stdin=subprocess.DEVNULL
         )
         try:
             code = proc.wait(timeout=timeout)
@@ -161,6 +177,8 @@ def run_on_host(pytest_args: Sequence[str], created: Sequence[str]) -> int:
             return EXIT_TIMEOUT
     finally:
         remove_host_links(created)
+        print_figures(figures)
+        shutil.rmtree(figures.parent, ignore_errors=True)
     log(f"tier took {time.monotonic() - started:.1f} s (pytest exit {code})")
     return code
 
@@ -260,6 +278,7 @@ def guest_script(
         "PYTHONDONTWRITEBYTECODE": "1",
         "PYTHONUNBUFFERED": "1",
         "VCAN_TIER_IN_GUEST": "1",
+        "VCAN_TIER_FIGURES": str(results / FIGURES_FILE),
         # tests/vcan/test_e2e.py's rate profile (empty: tcg-guest in the guest).
         "VCAN_TIER_PROFILE": os.environ.get("VCAN_TIER_PROFILE", ""),
         "MPLBACKEND": "Agg",
@@ -425,7 +444,7 @@ def run_in_guest(tools: GuestTools, pytest_args: Sequence[str]) -> int:
     if kept:
         results = Path(kept).resolve()
         results.mkdir(parents=True, exist_ok=True)
-        for stale in ("pytest.rc", "junit.xml", "console.log"):
+        for stale in ("pytest.rc", "junit.xml", "console.log", FIGURES_FILE):
             (results / stale).unlink(missing_ok=True)
     else:
         results = Path(tempfile.mkdtemp(prefix="vcan-tier-"))
@@ -480,6 +499,7 @@ def run_in_guest(tools: GuestTools, pytest_args: Sequence[str]) -> int:
         log(f"tier took {tier_end - tier_start:.1f} s in the guest")
     log(f"guest total {finished - started:.1f} s")
 
+    print_figures(results / FIGURES_FILE)
     guest_rc = read_guest_rc(results)
     if failure:
         code = EXIT_TIMEOUT

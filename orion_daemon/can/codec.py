@@ -36,6 +36,7 @@ from orion_daemon.core.records import (
     ArmFeedbackHalf,
     CommandAux,
     CommandHalf,
+    InputsRecord,
     MarginRecord,
     MasterArmHalf,
     MasterAux,
@@ -76,6 +77,19 @@ class Rejected:
 
 # What each role needs from its DBC message: value signals in record order.
 _JOINT_SIGNALS = {0: ("J1", "J2", "J3"), 3: ("J4", "J5", "J6")}
+#: DAEMON_INPUTS: one bit per input frame role, in frame order (role, DBC signal).
+INPUT_BITS: tuple[tuple[str, str], ...] = (
+    ("master_a", "MasterA"),
+    ("master_b", "MasterB"),
+    ("master_aux", "MasterAux"),
+    ("feedback_a", "FeedbackA"),
+    ("feedback_b", "FeedbackB"),
+    ("feedback_aux", "FeedbackAux"),
+    ("nav_pos_xy", "NavPosXY"),
+    ("nav_pos_z", "NavPosZ"),
+    ("nav_attitude", "NavAttitude"),
+    ("nav_velocity", "NavVelocity"),
+)
 ROLE_SIGNALS: dict[str, tuple[str, ...]] = {
     "master_a": _JOINT_SIGNALS[0],
     "master_b": _JOINT_SIGNALS[3],
@@ -92,6 +106,7 @@ ROLE_SIGNALS: dict[str, tuple[str, ...]] = {
     "nav_velocity": ("VelX", "VelY", "VelZ"),
     "status": ("Mode", "Faults", "AgeMaster", "AgeFeedback", "AgeNav", "Rejects"),
     "status_margin": ("MarginX", "MarginY", "MarginZ", "CorrX", "CorrY", "CorrZ", "Closest"),
+    "status_inputs": tuple(signal for _, signal in INPUT_BITS),
 }
 _FIRST_JOINT = {"a": 0, "b": 3}
 
@@ -415,6 +430,9 @@ def _make_record(role: str, v: list[float], counter: int, t: float) -> Record:
         return StatusRecord(t, int(v[0]), int(v[1]), v[2], v[3], v[4], int(v[5]), counter)
     if role == "status_margin":
         return MarginRecord(t, (v[0], v[1], v[2]), (v[3], v[4], v[5]), int(v[6]), counter)
+    if role == "status_inputs":
+        missing = tuple(r for (r, _), bit in zip(INPUT_BITS, v, strict=True) if bit >= 0.5)
+        return InputsRecord(t, missing, counter)
     raise KeyError(role)  # unreachable: roles are checked at load
 
 

@@ -76,9 +76,14 @@ class FrameNames:
     nav_velocity: str = "NAV_VELOCITY"
     status: str = "DAEMON_STATUS"
     status_margin: str = "COMP_MARGIN"
+    status_inputs: str = "DAEMON_INPUTS"
 
     def roles(self) -> dict[str, str]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+#: The daemon's heartbeat frames, all sent on the status bus each status tick, in order.
+STATUS_ROLES = ("status", "status_inputs", "status_margin")
 
 
 @dataclass(frozen=True, slots=True)

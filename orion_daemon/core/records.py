@@ -140,6 +140,15 @@ class MarginRecord:
     counter: int
 
 
+@dataclass(frozen=True, slots=True)
+class InputsRecord:
+    """A received DAEMON_INPUTS: the input frame roles the daemon reports missing."""
+
+    t: float
+    missing: tuple[str, ...]  # frame roles (``master_a``, ``nav_velocity``, …), frame order
+    counter: int
+
+
 Record = (
     MasterArmHalf
     | MasterAux
@@ -150,4 +159,5 @@ Record = (
     | CommandAux
     | StatusRecord
     | MarginRecord
+    | InputsRecord
 )

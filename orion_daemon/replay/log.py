@@ -6,7 +6,7 @@ from pathlib import Path
 
 from orion_daemon.can.codec import Codec
 from orion_daemon.can.logfile import LogFormatError, RawFrame, read_log
-from orion_daemon.config.model import Config
+from orion_daemon.config.model import STATUS_ROLES, Config
 from orion_daemon.config.overrides import parse_channel_map as parse_bus_channels
 from orion_daemon.core.errors import ConfigError, OrionError
 from orion_daemon.core.records import StatusRecord
@@ -14,9 +14,8 @@ from orion_daemon.core.records import StatusRecord
 #: Daemon output roles (everything else in a log is replayed as input).
 COMMAND_ROLES = ("command_a", "command_b", "command_aux")
 STATUS_ROLE = "status"
-#: The daemon's status-rate outputs: the heartbeat and the workspace margin. Both
-#: are replayed and compared only with --with-status.
-STATUS_ROLES = (STATUS_ROLE, "status_margin")
+# The daemon's status-rate outputs (config.model.STATUS_ROLES: the heartbeat, the
+# missing-inputs frame and the workspace margin) are compared only with --with-status.
 #: A recorded time this close to a periodic tick is taken to be that tick.
 SNAP_S = 1.5e-6
 #: The epoch :func:`record_cosim` puts virtual time 0 (the daemon's start) at.

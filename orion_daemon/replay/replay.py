@@ -50,13 +50,12 @@ import structlog
 
 from orion_daemon.can.codec import Codec
 from orion_daemon.can.logfile import BusPort, LogWriter, RawFrame
-from orion_daemon.config.model import Config
+from orion_daemon.config.model import STATUS_ROLES, Config
 from orion_daemon.config.overrides import virtual_buses
 from orion_daemon.core.modes import INITIAL_MODE, Mode
 from orion_daemon.core.records import CommandAux, CommandHalf, MasterAux, StatusRecord
 from orion_daemon.replay.log import (
     SNAP_S,
-    STATUS_ROLES,
     US,
     LogFrame,
     ReplayError,

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from orion_daemon.can.codec import COUNTER_MODULO, Codec, CounterCheck
+from orion_daemon.can.codec import COUNTER_MODULO, INPUT_BITS, Codec, CounterCheck
 from orion_daemon.can.edge import CanEdge
 from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.config.tunables import TUNABLES, TunableSpec
@@ -163,6 +163,7 @@ class Daemon:
         self._passthrough_t = -math.inf  # last bypass passthrough send
         self._status_counter = 0
         self._margin_counter = 0
+        self._inputs_counter = 0
         # Counters and per-beat condition bits.
         self.clamp_count = [0] * 6
         self.commands_sent = 0
@@ -631,12 +632,21 @@ class Daemon:
         )
         self._status_counter = (self._status_counter + 1) % 16
         self.edge.send(self.cfg.can.status.bus, frame_id, payload)
+        self._inputs_tick(now)
         self._margin_tick()
         self._rejects_at_last_beat = rejects
         self._trajectory_errors_at_beat = self.controller.trajectory_errors
         self._bus_errors_at_beat = self.edge.stats.bus_errors
         self._tx_errors_at_beat = self.edge.stats.tx_errors
         self._beat_bits = Status(0)
+
+    def _inputs_tick(self, now: float) -> None:
+        """Send DAEMON_INPUTS: which input frames are missing, one bit per frame role."""
+        missing = {role for role, _ in self._roles_by_name(self.stale_frames(now))}
+        values = [1.0 if role in missing else 0.0 for role, _ in INPUT_BITS]
+        frame_id, payload = self.codec.encode("status_inputs", values, self._inputs_counter)
+        self._inputs_counter = (self._inputs_counter + 1) % 16
+        self.edge.send(self.cfg.can.status.bus, frame_id, payload)
 
     def _roles_by_name(self, names: Sequence[str]) -> list[tuple[str, str]]:
         by_name = {spec.name: role for role, spec in self.codec.specs.items()}

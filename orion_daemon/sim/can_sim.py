@@ -59,9 +59,16 @@ from numpy.typing import NDArray
 
 from orion_daemon.can.codec import Codec, CounterCheck
 from orion_daemon.can.edge import CanEdge
-from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.config.model import STATUS_ROLES, BusConfig, Config
 from orion_daemon.core.errors import ConfigError
-from orion_daemon.core.records import CommandAux, CommandHalf, MarginRecord, Record, StatusRecord
+from orion_daemon.core.records import (
+    CommandAux,
+    CommandHalf,
+    InputsRecord,
+    MarginRecord,
+    Record,
+    StatusRecord,
+)
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.kinematics import arm_kinematics
 from orion_daemon.runtime.clock import Clock
@@ -545,11 +552,11 @@ class CanSimulator:
         # the edge: commands and the daemon's heartbeat in, everything else out
         status_s = 1.0 / cfg.tasks.status_hz
         resync = {self.codec.frame_id(r): plant_params.command_timeout_s for r in COMMAND_ROLES}
-        resync[self.codec.frame_id("status")] = 3.0 * status_s
-        resync[self.codec.frame_id("status_margin")] = 3.0 * status_s
+        for role in STATUS_ROLES:
+            resync[self.codec.frame_id(role)] = 3.0 * status_s
         listen: dict[str, list[str]] = {}
         listen.setdefault(cfg.can.command.bus, []).extend(COMMAND_ROLES)
-        listen.setdefault(cfg.can.status.bus, []).extend(("status", "status_margin"))
+        listen.setdefault(cfg.can.status.bus, []).extend(STATUS_ROLES)
         self.edge = CanEdge(
             buses if buses is not None else cfg.can.buses,
             self.codec,
@@ -572,6 +579,7 @@ class CanSimulator:
         self._was_holding = self.plant.timed_out
         self.last_status: StatusRecord | None = None
         self.last_margin: MarginRecord | None = None
+        self.last_inputs: InputsRecord | None = None
         self.counters = SimCounters()
         self._t0: float | None = None
         self._t_synced = 0.0
@@ -638,6 +646,8 @@ class CanSimulator:
         elif isinstance(rec, MarginRecord):
             self.last_margin = rec
             self.counters.margin_received += 1
+        elif isinstance(rec, InputsRecord):
+            self.last_inputs = rec
 
     # ------------------------------------------------------------ send
     def _send(self, role: str, values: Sequence[float]) -> None:

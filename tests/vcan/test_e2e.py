@@ -70,6 +70,20 @@ PROCESS_LIFETIME = 600.0
 ORIONCTL_TIMEOUT = 60.0
 
 
+def record_figures(test: str, **figures: object) -> None:
+    """Append a test's measured figures to ``$VCAN_TIER_FIGURES`` (JSON lines), if set.
+
+    ``tools/vcan_tier.py`` sets it and prints the file after the tier, so the figures
+    (e.g. the compensated test's command rate) show in ``pytest -q`` runs too. Written
+    before a test's assertions: a failing run reports what it measured.
+    """
+    path = os.environ.get("VCAN_TIER_FIGURES", "")
+    if not path:
+        return
+    with open(path, "a", encoding="utf-8") as out:
+        out.write(json.dumps({"test": test, **figures}) + "\n")
+
+
 @dataclass(frozen=True)
 class RateProfile:
     """The rates the daemon and the simulator run at in this tier (a config overlay)."""
@@ -665,7 +679,14 @@ def test_canplayer_fixture_drives_the_daemon(
     assert rig.sim is None, "the playback needs the buses without the simulator: run it early"
     inputs = tmp_path / "inputs.log"
     # Every frame the daemon sends (commands, heartbeat, workspace margin).
-    own_roles = ("command_a", "command_b", "command_aux", "status", "status_margin")
+    own_roles = (
+        "command_a",
+        "command_b",
+        "command_aux",
+        "status",
+        "status_margin",
+        "status_inputs",
+    )
     own_ids = {f"{rig.codec.frame_id(role):03X}" for role in own_roles}
     lines = FIXTURE.read_text().splitlines()
     played = [line for line in lines if line.split()[2].split("#")[0] not in own_ids]
@@ -922,6 +943,16 @@ def test_compensated_tool_holds_still_in_the_world(
         f" feedback {feedback_hz:.1f} Hz of {1 / PROFILE.input_period_s:g}; tolerance"
         f" {100 * RMS_TOLERANCE_M:g} cm RMS, {100 * MAX_TOLERANCE_M:g} cm max per axis"
     )
+    record_figures(
+        "compensated",
+        profile=PROFILE.name,
+        command_hz=round(rate, 2),
+        profile_command_hz=PROFILE.command_hz,
+        feedback_hz=round(feedback_hz, 2),
+        rms_cm=[round(100 * float(v), 3) for v in rms],
+        max_cm=[round(100 * float(v), 3) for v in peak],
+        uncompensated_rms_cm=[round(100 * float(v), 3) for v in rms_moved],
+    )
     assert rate >= RATE_SHARE * PROFILE.command_hz, (
         f"daemon starved: commands at {rate:.1f} Hz of {PROFILE.command_hz:g} (CPU {load})"
     )
@@ -1043,6 +1074,7 @@ def test_random_flood_is_rejected_and_commands_stay_within_limits(
     counted = rise.get("unknown_id", 0)
     lost = unknown - counted
     print(f"flood frames lost before the daemon read them: {lost} of {unknown}")
+    record_figures("flood", sent=count, unknown_sent=unknown, unknown_counted=counted, rise=rise)
     assert 0 < counted <= unknown, (counted, unknown)
     assert lost == 0 or rise.get("counter_skip", 0) > 0, (
         f"{lost} flood frames lost with no loss in the daemon's own streams: {rise}"
