@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 import shutil
 import signal
 import socket
@@ -59,6 +58,7 @@ from .test_e2e import (
     dump_to_file,
     dumped_frames,
     profile_config,
+    record_figures,
 )
 
 OUTAGES = 2
@@ -245,15 +245,6 @@ class Outage:
             "first_step_vdt": round(self.first_step_vdt, 3),
             "max_step_vdt": round(self.max_step_vdt, 3),
         }
-
-
-def record_figures(test: str, figures: dict[str, Any]) -> None:
-    """One JSON line with this test's figures to ``$VCAN_TIER_FIGURES``, when it is set."""
-    path = os.environ.get("VCAN_TIER_FIGURES")
-    if not path:
-        return
-    with Path(path).open("a", encoding="utf-8") as out:
-        out.write(json.dumps({"test": test, **figures}) + "\n")
 
 
 def command_halves(codec: Codec, frames: Sequence[Frame], frame_id: int) -> list[CommandHalf]:
@@ -449,7 +440,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
     bus_events = [e for e in events if e["event"] in BUS_EVENTS]
     figures = figures_of(outages, events, master, times)
     print(f"\nlink down/up ({PROFILE.name}): {json.dumps(figures)}")
-    record_figures("link_down_up", figures)
+    record_figures("link_down_up", **figures)
 
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Traceback" not in result.stderr
