@@ -326,8 +326,12 @@ class LinkRig:
             None,
         )
 
-    def outage(self, to_pose: tuple[float, ...]) -> Outage:
-        """The arm link down for OUTAGE_S, the master moved meanwhile, then up again."""
+    def outage(self, to_pose: tuple[float, ...], *, cli: bool) -> Outage:
+        """The arm link down for OUTAGE_S, the master moved meanwhile, then up again.
+
+        ``cli``: also read the state with orionctl while the link is down (a python
+        process start costs seconds in the guest, so once per run).
+        """
         outage = Outage(time.time(), to_pose)
         down = ip_link("down")
         if down.returncode != 0:
@@ -348,11 +352,12 @@ class LinkRig:
                 what="a can_bus_fault event",
                 interval=POLL_S,
             )
-            # The operator's view once per outage; then the fault must last as long as
-            # the link is down: every poll until then shows it (it must not flap).
-            cli = orionctl_status(self.sock)
-            assert set(cli["faults"]) >= LINK_BITS, cli["faults"]
-            assert cli["bus_faults"] == {"arm": "ENETDOWN"}, cli["bus_faults"]
+            # The operator's view; then the fault must last as long as the link is
+            # down: every poll until then shows it (it must not flap).
+            if cli:
+                seen = orionctl_status(self.sock)
+                assert set(seen["faults"]) >= LINK_BITS, seen["faults"]
+                assert seen["bus_faults"] == {"arm": "ENETDOWN"}, seen["bus_faults"]
             until = max(outage.down_t + OUTAGE_S, time.time() + HELD_DOWN_S)
             while time.time() < until:
                 snap = status(self.sock)
@@ -425,9 +430,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
     rig = LinkRig(daemon, sock, master)
     rig.poll(joined(POSE_A), 60, "bypass passing the master through at pose A")
     times["ready_s"] = time.monotonic() - started
-    outages = [rig.outage(POSE_B if n % 2 == 0 else POSE_A) for n in range(OUTAGES)]
-    cli = orionctl_status(sock)
-    assert not LINK_BITS & set(cli["faults"]), cli["faults"]
+    outages = [rig.outage(POSE_B if n % 2 == 0 else POSE_A, cli=n == 0) for n in range(OUTAGES)]
     times["runtime_s"] = time.monotonic() - started
     frames = dumped_frames(dump)
     rig.assert_alive()
