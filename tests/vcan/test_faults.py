@@ -217,27 +217,34 @@ class Outage:
 
     def events(self, log: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         """The log events from the outage to the master's pose passed through."""
-        return [e for e in log if self.down_t - 0.5 <= wall(e) <= self.joined_t]
+        return [e for e in log if self.down_t <= wall(e) <= self.joined_t]
 
     def figures(self, log: Sequence[dict[str, Any]]) -> dict[str, Any]:
         """Times from the daemon's log: detection from `ip link set down` returning,
         recovery from `ip link set up` returning (its events may precede either)."""
 
-        def first(name: str, after: float) -> float | None:
-            t = next((wall(e) for e in self.events(log) if e["event"] == name), None)
-            return None if t is None else round(t - after, 3)
+        def first(name: str, since: float, zero: float) -> float | None:
+            events = self.events(log)
+            t = next((wall(e) for e in events if e["event"] == name and wall(e) >= since), None)
+            return None if t is None else round(t - zero, 3)
+
+        def down(name: str) -> float | None:
+            return first(name, self.down_t, self.down_done_t)
+
+        def up(name: str) -> float | None:
+            return first(name, self.up_t, self.up_done_t)
 
         names = [e["event"] for e in self.events(log)]
         return {
             "ip_down_s": round(self.down_done_t - self.down_t, 3),
-            "bus_fault_s": first("can_bus_fault", self.down_done_t),
-            "tx_fault_s": first("can_tx_fault", self.down_done_t),
-            "holding_s": first("bypass_holding", self.down_done_t),
+            "bus_fault_s": down("can_bus_fault"),
+            "tx_fault_s": down("can_tx_fault"),
+            "holding_s": down("bypass_holding"),
             "status_shows_s": round(self.seen_t - self.down_done_t, 3),
             "ip_up_s": round(self.up_done_t - self.up_t, 3),
-            "bus_recovered_s": first("can_bus_recovered", self.up_done_t),
-            "tx_recovered_s": first("can_tx_recovered", self.up_done_t),
-            "passthrough_s": first("bypass_passthrough", self.up_done_t),
+            "bus_recovered_s": up("can_bus_recovered"),
+            "tx_recovered_s": up("can_tx_recovered"),
+            "passthrough_s": up("bypass_passthrough"),
             "status_clear_s": round(self.clear_t - self.up_done_t, 3),
             "holds": names.count("bypass_holding"),
             "joins": names.count("bypass_joining_master"),
@@ -345,7 +352,7 @@ class LinkRig:
                 "BUS_ERROR and TX_ERROR, holding, while the link is down",
             )
             outage.seen_t = time.time()
-            since = outage.down_t - 0.5
+            since = outage.down_t
             wait_until(
                 lambda: self.fault_event(since),
                 DETECT_TIMEOUT,
