@@ -1,12 +1,14 @@
-"""The CAN edge: the only module that imports python-can.
+"""The CAN edge: where the processes' decoded traffic meets python-can.
 
 It opens the configured buses, receives through one ``can.Notifier`` per bus
 on the running asyncio loop (SocketCAN: the socket's descriptor is watched
 with ``loop.add_reader``; descriptor-less buses such as python-can's virtual
-bus take Notifier's thread path), decodes each frame with the codec and hands
-typed records to a sink. Rejections are counted per reason and logged at a
-limited rate; nothing raised by a bad frame or a bus error reaches the loop,
-and a Notifier whose receive thread died is restarted.
+bus take Notifier's thread path; that lifecycle is
+:class:`~orion_daemon.can.buses.BusSet`'s, shared with the raw-frame tap),
+decodes each frame with the codec and hands typed records to a sink.
+Rejections are counted per reason and logged at a limited rate; nothing raised
+by a bad frame or a bus error reaches the loop, and a Notifier whose receive
+thread died is restarted.
 
 Bus faults are states, not just counts: a bus whose link is down (receive or
 send fails with ENETDOWN/ENODEV/ENXIO), whose controller reports bus-off or
@@ -26,20 +28,19 @@ Raw, undecoded frames for recording and replay live beside this module in
 
 from __future__ import annotations
 
-import asyncio
 import collections
 import errno
 import time
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 import structlog
 
+from orion_daemon.can.buses import BusSet
 from orion_daemon.can.codec import Codec, CounterCheck, Reason, Rejected
-from orion_daemon.config.model import BusConfig
-from orion_daemon.core.errors import BusError
+from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.core.records import Record
 
 RecordSink = Callable[[Record], None]
@@ -62,50 +63,6 @@ class EdgeStats:
     @property
     def rejected_total(self) -> int:
         return sum(self.rejected.values())
-
-
-def open_buses(configs: Mapping[str, BusConfig]) -> dict[str, can.BusABC]:
-    """Open one python-can bus per config; on any failure close those opened, raise BusError."""
-    buses: dict[str, can.BusABC] = {}
-    for name, bc in configs.items():
-        try:
-            buses[name] = can.Bus(
-                interface=bc.interface,
-                channel=bc.channel,
-                bitrate=bc.bitrate,
-                receive_own_messages=False,
-            )
-        except Exception as exc:  # python-can raises many types for an absent interface
-            for bus in buses.values():
-                bus.shutdown()
-            raise BusError(
-                f"bus {name!r}: cannot open {bc.interface} channel {bc.channel!r}: {exc}"
-            ) from exc
-    return buses
-
-
-def drain_buses(
-    buses: Mapping[str, can.BusABC],
-    handle: Callable[[str, can.Message], None],
-    on_error: Callable[[str, BaseException], None],
-) -> int:
-    """Hand every frame waiting on ``buses`` to ``handle`` without blocking; count them.
-
-    A bus whose receive fails is reported to ``on_error`` and left for the next call.
-    """
-    n = 0
-    for name, bus in buses.items():
-        while True:
-            try:
-                msg = bus.recv(0)
-            except Exception as exc:  # a receive error must not stop the other buses
-                on_error(name, exc)
-                break
-            if msg is None:
-                break
-            handle(name, msg)
-            n += 1
-    return n
 
 
 # SocketCAN error-frame classes (linux/can/error.h): the ID bits, and byte 1 for
@@ -156,20 +113,10 @@ class _GuardedNotifier(can.Notifier):
             self._on_error(exc)
 
 
-class _Listener(can.Listener):
-    def __init__(self, edge: CanEdge, bus: str) -> None:
-        self._edge = edge
-        self._bus = bus
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._edge.handle_message(self._bus, msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self._edge.note_bus_error(self._bus, exc)
-
-
-class CanEdge:
+class CanEdge(BusSet):
     """Buses, reception and transmission for one process."""
+
+    _notifier_type = _GuardedNotifier
 
     def __init__(
         self,
@@ -183,12 +130,11 @@ class CanEdge:
         reject_log_interval_s: float = 5.0,
         log: Any = None,
     ) -> None:
-        self._cfg = dict(buses)
+        super().__init__(buses, log=log or structlog.get_logger("orion.can"), log_prefix="can")
         self._codec = codec
         self._now = now
         self._sink = sink
         self._counters = counters
-        self._log = log or structlog.get_logger("orion.can")
         self._reject_log_interval_s = reject_log_interval_s
         self._last_reject_log: dict[Reason, float] = {}
         self._suppressed: collections.Counter[Reason] = collections.Counter()
@@ -196,9 +142,6 @@ class CanEdge:
         self._accept: dict[str, frozenset[int]] = {
             bus: frozenset(codec.frame_id(role) for role in roles) for bus, roles in listen.items()
         }
-        self._buses: dict[str, can.BusABC] = {}
-        self._notifiers: dict[str, can.Notifier] = {}
-        self._loop: asyncio.AbstractEventLoop | None = None
         self.stats = EdgeStats()
         #: bus -> what is wrong with it (errno name or controller state), while it lasts.
         self.bus_faults: dict[str, str] = {}
@@ -206,22 +149,48 @@ class CanEdge:
         self.tx_faults: dict[str, str] = {}
         self._tx_failed_since: collections.Counter[str] = collections.Counter()
 
-    # --------------------------------------------------------------- lifecycle
-    def open(self) -> None:
-        """Open every configured bus; any failure closes what was opened and raises BusError."""
-        self._buses = open_buses(self._cfg)
+    @classmethod
+    def from_config(
+        cls,
+        cfg: Config,
+        codec: Codec,
+        now: Callable[[], float],
+        sink: RecordSink,
+        listen: Iterable[tuple[str, Iterable[str]]],
+        resync_s: Mapping[int, float],
+        *,
+        buses: Mapping[str, BusConfig] | None = None,
+        log: Any,
+    ) -> CanEdge:
+        """The edge a process on ``cfg``'s buses needs, set up one way for every process.
 
-    def start(self, loop: asyncio.AbstractEventLoop) -> None:
-        """Start receiving through a Notifier per bus on ``loop``."""
-        self._loop = loop
-        for name in self._buses:
-            self._start_notifier(name)
-
-    def _start_notifier(self, name: str) -> None:
-        assert self._loop is not None
-        self._notifiers[name] = _GuardedNotifier(
-            self._buses[name], [_Listener(self, name)], timeout=0.1, loop=self._loop
+        ``listen``: ``(bus, roles)`` pairs, merged per bus (several streams may
+        share a bus); ``resync_s``: frame ID -> silence after which its alive
+        counter starts afresh (:class:`~orion_daemon.can.codec.CounterCheck`);
+        ``buses`` replaces ``cfg.can.buses`` (virtual or remapped channels);
+        ``log`` is the process's logger, bound here to ``component="can"``.
+        """
+        by_bus: dict[str, list[str]] = {}
+        for bus, roles in listen:
+            by_bus.setdefault(bus, []).extend(roles)
+        return cls(
+            buses if buses is not None else cfg.can.buses,
+            codec,
+            now,
+            sink,
+            by_bus,
+            counters=CounterCheck(resync_s),
+            reject_log_interval_s=cfg.can.reject_log_interval_s,
+            log=log.bind(component="can"),
         )
+
+    # --------------------------------------------------------------- lifecycle
+    # open, start, pump, close, bus_configs, is_open: BusSet's
+    def _on_frame(self, bus: str, msg: can.Message) -> None:
+        self.handle_message(bus, msg)
+
+    def _on_receive_error(self, bus: str, exc: BaseException) -> None:
+        self.note_bus_error(bus, exc)
 
     def supervise(self) -> None:
         """Restart any Notifier whose receive thread died on a bus error."""
@@ -231,33 +200,6 @@ class CanEdge:
                 self.stats.notifier_restarts += 1
                 self._log.warning("can_receive_restarted", bus=name, error=str(notifier.exception))
                 self._start_notifier(name)
-
-    def pump(self) -> int:
-        """Drain every bus synchronously (virtual time); returns frames handled."""
-        return drain_buses(self._buses, self.handle_message, self.note_bus_error)
-
-    def close(self) -> None:
-        """Stop reception and shut every bus down; safe to call twice."""
-        for notifier in self._notifiers.values():
-            try:
-                notifier.stop(timeout=1.0)
-            except Exception as exc:  # closing must go on for the other buses
-                self._log.warning("can_notifier_stop_failed", error=str(exc))
-        self._notifiers.clear()
-        for name, bus in self._buses.items():
-            try:
-                bus.shutdown()
-            except Exception as exc:
-                self._log.warning("can_bus_shutdown_failed", bus=name, error=str(exc))
-        self._buses.clear()
-
-    @property
-    def bus_configs(self) -> Mapping[str, BusConfig]:
-        return self._cfg
-
-    @property
-    def is_open(self) -> bool:
-        return bool(self._buses)
 
     # ----------------------------------------------------------------- receive
     def handle_message(self, bus: str, msg: can.Message) -> None:

@@ -2,13 +2,13 @@
 
 Everything above the CAN package sees a recorded frame as a plain
 :class:`RawFrame`; this module alone turns candump logs and buses into
-RawFrames and back. It is independent of :class:`~orion_daemon.can.edge.CanEdge`:
+RawFrames and back. It shares only the buses' lifecycle
+(:class:`~orion_daemon.can.buses.BusSet`) with :class:`~orion_daemon.can.edge.CanEdge`:
 a tap never decodes and never sends, a port sends exactly the frames it is given.
 """
 
 from __future__ import annotations
 
-import asyncio
 import collections
 import dataclasses
 import time
@@ -20,7 +20,7 @@ from typing import Any
 import can
 import structlog
 
-from orion_daemon.can.edge import drain_buses, open_buses
+from orion_daemon.can.buses import BusSet
 from orion_daemon.config.model import BusConfig
 
 
@@ -140,19 +140,7 @@ class LogWriter:
 FrameSink = Callable[[str, RawFrame], None]
 
 
-class _TapListener(can.Listener):
-    def __init__(self, tap: BusTap, bus: str) -> None:
-        self._tap = tap
-        self._bus = bus
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._tap.handle(self._bus, msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self._tap.note_error(self._bus, exc)
-
-
-class BusTap:
+class BusTap(BusSet):
     """Receive every frame on some buses and hand it on as a :class:`RawFrame`; never sends.
 
     ``log_channels`` names each bus's frames (default: the bus's channel);
@@ -173,29 +161,21 @@ class BusTap:
         stamp: Callable[[], float] | None = None,
         log: Any = None,
     ) -> None:
-        self._cfg = dict(buses)
+        super().__init__(
+            buses, log=log or structlog.get_logger("orion.record"), log_prefix="record"
+        )
         self._sink = sink
         self._channels = {n: (log_channels or {}).get(n, b.channel) for n, b in buses.items()}
         self._stamp = stamp
-        self._log = log or structlog.get_logger("orion.record")
-        self._buses: dict[str, can.BusABC] = {}
-        self._notifiers: dict[str, can.Notifier] = {}
         self.received: collections.Counter[str] = collections.Counter()
         self.errors = 0
 
-    def open(self) -> None:
-        """Open every bus; any failure closes what was opened and raises BusError."""
-        self._buses = open_buses(self._cfg)
+    # open, start, pump, close: BusSet's
+    def _on_frame(self, bus: str, msg: can.Message) -> None:
+        self.handle(bus, msg)
 
-    def start(self, loop: asyncio.AbstractEventLoop) -> None:
-        for name, bus in self._buses.items():
-            self._notifiers[name] = can.Notifier(
-                bus, [_TapListener(self, name)], timeout=0.1, loop=loop
-            )
-
-    def pump(self) -> int:
-        """Drain every bus synchronously (virtual time); returns frames handled."""
-        return drain_buses(self._buses, self.handle, self.note_error)
+    def _on_receive_error(self, bus: str, exc: BaseException) -> None:
+        self.note_error(bus, exc)
 
     def handle(self, bus: str, msg: can.Message) -> None:
         if self._stamp is not None:
@@ -211,22 +191,7 @@ class BusTap:
 
     def close_receivers(self) -> None:
         """Stop the Notifiers; the buses stay open, so :meth:`pump` can drain them."""
-        for notifier in self._notifiers.values():
-            try:
-                notifier.stop(timeout=1.0)
-            except Exception as exc:
-                self._log.warning("record_notifier_stop_failed", error=str(exc))
-        self._notifiers.clear()
-
-    def close(self) -> None:
-        """Stop reception and shut every bus down; safe to call twice."""
-        self.close_receivers()
-        for name, bus in self._buses.items():
-            try:
-                bus.shutdown()
-            except Exception as exc:
-                self._log.warning("record_bus_shutdown_failed", bus=name, error=str(exc))
-        self._buses.clear()
+        self.stop_receivers()
 
 
 class BusPort(BusTap):
