@@ -27,12 +27,13 @@ from orion_daemon.core.records import (
     Record,
 )
 from orion_daemon.runtime.clock import VirtualClock
-from orion_daemon.sim.can_sim import CanSimulator, wrap_attitude
+from orion_daemon.sim.can_sim import CanSimulator
 from orion_daemon.sim.cosim import tip_deviation
 from orion_daemon.sim.master import JointSine
 from orion_daemon.sim.paths import SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master, build_nav, load_scenario
+from orion_daemon.sim.wire import wrap_attitude
 from tests.harness import Peer, load_test_config, virtual_buses
 from tests.procs import close, read_until
 

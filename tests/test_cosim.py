@@ -18,8 +18,8 @@ from orion_daemon.core.errors import ConfigError
 from orion_daemon.core.modes import Mode
 from orion_daemon.runtime.clock import Clock
 from orion_daemon.runtime.daemon import Daemon
-from orion_daemon.sim.can_sim import rotation_angle_deg
 from orion_daemon.sim.cosim import CosimResult, default_daemon, run_cosim, tip_deviation
+from orion_daemon.sim.deviation import rotation_angle_deg
 from orion_daemon.sim.main import main
 from orion_daemon.sim.master import JointSine, Waypoint
 from orion_daemon.sim.oracle import TruthPredictor

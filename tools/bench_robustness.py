@@ -47,7 +47,7 @@ The distribution (uniform unless stated; "log-uniform" is uniform in log):
 
 Scores (per case and controller): ``rms_cm`` (x, y, z) and ``rms_norm_cm`` of
 the tool tip's deviation from where the operator puts it, ``orient_rms_deg``
-of its orientation (:class:`~orion_daemon.sim.can_sim.TipDeviation`), and
+of its orientation (:class:`~orion_daemon.sim.deviation.TipDeviation`), and
 ``violations``: commands, as the simulated arm received them, beyond a
 joint's position, velocity, acceleration or jerk limit (:func:`count_violations`).
 Efficiency is ``1 − RMS_comp / RMS_uncomp`` (per axis, of the norm, of the

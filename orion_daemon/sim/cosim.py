@@ -25,7 +25,7 @@ refuse (a build without compensated mode does); the refusal is recorded in
 
 :func:`tip_deviation` scores a run: the tool tip's world-frame displacement
 from where it was when compensation engaged (see
-:class:`~orion_daemon.sim.can_sim.TipDeviation`).
+:class:`~orion_daemon.sim.deviation.TipDeviation`).
 """
 
 from __future__ import annotations
@@ -46,19 +46,15 @@ from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.core.modes import Mode
 from orion_daemon.runtime.clock import Clock, VirtualClock
 from orion_daemon.runtime.daemon import Daemon
-from orion_daemon.sim.can_sim import (
-    CanSimulator,
-    SimLog,
-    TipDeviation,
-    check_same_wire,
-    engage_time,
-    intended_tool,
-    rotation_angle_deg,
-)
+from orion_daemon.sim.can_sim import CanSimulator
+from orion_daemon.sim.deviation import TipDeviation, intended_tool, rotation_angle_deg
+from orion_daemon.sim.master import engage_time
 from orion_daemon.sim.oracle import TruthPredictor
 from orion_daemon.sim.paths import DEFAULT_PLANT
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master
+from orion_daemon.sim.simlog import SimLog
+from orion_daemon.sim.wire import check_same_wire
 
 ControllerName = Literal["uncompensated", "paper", "ours", "oracle"]
 #: Turns the hardware configuration into the one a controller variant runs with.
@@ -209,7 +205,7 @@ def tip_deviation(log: SimLog, t_from: float, t_to: float | None = None) -> TipD
     The reference is the first logged sample at or after ``t_from``; every sample
     in ``[t_from, t_to]`` counts. A moving master's intended motion is not a
     deviation, and the orientation is scored too: see
-    :class:`~orion_daemon.sim.can_sim.TipDeviation`.
+    :class:`~orion_daemon.sim.deviation.TipDeviation`.
     """
     t_end = math.inf if t_to is None else t_to
     sel = (log.t >= t_from) & (log.t <= t_end)

@@ -23,8 +23,9 @@ from orion_daemon.control.server import ControlServer
 from orion_daemon.core.modes import Mode
 from orion_daemon.runtime.clock import MonotonicClock
 from orion_daemon.runtime.daemon import Daemon
-from orion_daemon.sim.can_sim import CanSimulator, engage_time
+from orion_daemon.sim.can_sim import CanSimulator
 from orion_daemon.sim.cosim import unique_virtual_buses
+from orion_daemon.sim.master import engage_time
 from orion_daemon.sim.plant import PlantParams
 from orion_daemon.sim.scenario import Scenario, build_master
 

@@ -37,10 +37,12 @@ from orion_daemon.config.overrides import override_buses
 from orion_daemon.core.errors import BusError, ConfigError
 from orion_daemon.runtime.clock import MonotonicClock
 from orion_daemon.runtime.logs import configure_logging
-from orion_daemon.sim.can_sim import CanSimulator, SimLog, TipDeviation
+from orion_daemon.sim.can_sim import CanSimulator
+from orion_daemon.sim.deviation import TipDeviation
 from orion_daemon.sim.paths import DEFAULT_CONFIG, DEFAULT_PLANT, SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, list_scenarios, load_scenario
+from orion_daemon.sim.simlog import SimLog
 
 DEFAULT_SCENARIOS = SCENARIOS
 CONTROLLER_CHOICES = ("ours", "paper", "oracle", "uncompensated")

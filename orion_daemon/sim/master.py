@@ -182,3 +182,14 @@ class MasterArm:
 
     def deadman(self, t: float) -> bool:
         return self._switch_state(t)[1]
+
+
+def engage_time(master: MasterArm, duration_s: float) -> float | None:
+    """When the scenario's operator first asks for compensation (None: never, in time)."""
+    p = master.params
+    if p.comp:
+        return 0.0
+    for event in p.switches:
+        if event.comp and event.t_s <= duration_s:
+            return event.t_s
+    return None

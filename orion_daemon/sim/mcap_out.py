@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from orion_daemon.can.mcap_log import McapJson
-from orion_daemon.sim.can_sim import SimLog
+from orion_daemon.sim.simlog import SimLog
 
 TRUTH_SCHEMA: dict[str, Any] = {"title": "orion.sim.Truth", "type": "object"}
 FIX_SCHEMA: dict[str, Any] = {"title": "orion.sim.NavFix", "type": "object"}
