@@ -248,6 +248,39 @@ def _controller(controller: Controller) -> tuple[str, ConfigOverride | None]:
     return getattr(controller, "__name__", "custom"), controller
 
 
+def _run_length(scenario: Scenario, duration_s: float | None) -> tuple[Scenario, float]:
+    """The run's duration (default: the scenario's), and the scenario made long enough."""
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    if not duration > 0:
+        raise ValueError(f"duration_s must be > 0, got {duration}")
+    if duration > scenario.duration_s:
+        # the drift vehicle is generated for the scenario's duration: make it long enough
+        scenario = dataclasses.replace(scenario, duration_s=duration)
+    return scenario, duration
+
+
+def _engage_at(scenario: Scenario, duration: float, engage_at_s: float | None) -> float | None:
+    """When compensation is asked for: as given, else the scenario operator's switch."""
+    t_engage = (
+        engage_at_s if engage_at_s is not None else engage_time(build_master(scenario), duration)
+    )
+    if t_engage is not None and not 0.0 <= t_engage <= duration:
+        raise ValueError(f"engage_at_s must lie in [0, {duration}] s, got {t_engage}")
+    return t_engage
+
+
+def _open_on_one_clock(clock: VirtualClock, daemon: Daemon, sim: CanSimulator) -> None:
+    """Open both processes' buses (or neither) and let the clock drain them as it settles."""
+    daemon.open()
+    try:
+        sim.open()
+    except BaseException:
+        daemon.edge.close()
+        raise
+    clock.add_pump(daemon.edge.pump)
+    clock.add_pump(sim.edge.pump)
+
+
 async def run_cosim_async(
     cfg: Config,
     scenario: Scenario,
@@ -264,22 +297,13 @@ async def run_cosim_async(
     """:func:`run_cosim` on the running event loop."""
     wall0 = time.perf_counter()
     name, override = _controller(controller)
-    duration = scenario.duration_s if duration_s is None else float(duration_s)
-    if not duration > 0:
-        raise ValueError(f"duration_s must be > 0, got {duration}")
-    if duration > scenario.duration_s:
-        # the drift vehicle is generated for the scenario's duration: make it long enough
-        scenario = dataclasses.replace(scenario, duration_s=duration)
+    scenario, duration = _run_length(scenario, duration_s)
     run_seed = scenario.seed if seed is None else seed
     world_cfg = cfg if sim_cfg is None else sim_cfg
     if override is not None:
         cfg = override(cfg)
     check_same_wire(cfg, world_cfg)
-    t_engage = (
-        engage_at_s if engage_at_s is not None else engage_time(build_master(scenario), duration)
-    )
-    if t_engage is not None and not 0.0 <= t_engage <= duration:
-        raise ValueError(f"engage_at_s must lie in [0, {duration}] s, got {t_engage}")
+    t_engage = _engage_at(scenario, duration, engage_at_s)
     plant = plant_params if plant_params is not None else load_plant_params(DEFAULT_PLANT)
 
     clock = VirtualClock()
@@ -291,14 +315,7 @@ async def run_cosim_async(
         ctl.predictor = TruthPredictor(sim.motion, ctl.predictor.lookahead_s, sim.scenario_time)
     engage: list[EngageOutcome] = []
     stop = asyncio.Event()
-    daemon.open()
-    try:
-        sim.open()
-    except BaseException:
-        daemon.edge.close()
-        raise
-    clock.add_pump(daemon.edge.pump)
-    clock.add_pump(sim.edge.pump)
+    _open_on_one_clock(clock, daemon, sim)
 
     async def engage_task(t: float) -> None:
         await clock.sleep_until(t)

@@ -115,6 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="engage compensation at this time, s (default: the scenario's switch)",
     )
     g.add_argument("--json", action="store_true", help="print the results as JSON")
+    _add_realtime_args(p)
+    return p
+
+
+def _add_realtime_args(p: argparse.ArgumentParser) -> None:
+    """The real-time modes' options: the daemon alongside (--live), or real buses."""
     lv = p.add_argument_group("real time, daemon and simulator in one process (no CAN needed)")
     lv.add_argument(
         "--live",
@@ -141,7 +147,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=5.0,
         help="seconds between progress log lines (default: 5)",
     )
-    return p
 
 
 # ------------------------------------------------------------------------------ helpers
