@@ -339,6 +339,17 @@ def test_body_frame_surge_moves_along_the_vehicle_heading() -> None:
     np.testing.assert_allclose(rolled.pose(2.0)[:3], (0.0, -0.1, 0.0), atol=1e-12)
 
 
+def test_rpy_matrix_matches_pinocchio_over_random_angles() -> None:
+    """The simulator's own rpy_matrix and pinocchio's rpyToMatrix agree to 1e-12."""
+    rng = np.random.default_rng(20261216)
+    angles = rng.uniform(-2 * math.pi, 2 * math.pi, size=(5000, 3))
+    worst = max(
+        float(np.abs(rpy_matrix(r, p, y) - pin.rpy.rpyToMatrix(r, p, y)).max())
+        for r, p, y in angles
+    )
+    assert worst < 1e-12
+
+
 def test_body_velocity_rotates_into_the_vehicle_frame() -> None:
     pose = np.array([0.0, 0.0, 0.0, 0.1, -0.2, math.pi / 2])
     R = rpy_matrix(0.1, -0.2, math.pi / 2)
