@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
+from numpy.typing import NDArray
 
 from orion_daemon.core.errors import ConfigError
 from orion_daemon.sim.master import JointSine, MasterArm, MasterParams, SwitchEvent, Waypoint
@@ -43,7 +44,6 @@ from orion_daemon.sim.vehicle import (
     SumOfSines,
     VehicleMotion,
     body_linear_velocity,
-    rpy_matrix,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -339,12 +339,24 @@ def test_body_frame_surge_moves_along_the_vehicle_heading() -> None:
     np.testing.assert_allclose(rolled.pose(2.0)[:3], (0.0, -0.1, 0.0), atol=1e-12)
 
 
-def test_rpy_matrix_matches_pinocchio_over_random_angles() -> None:
-    """The simulator's own rpy_matrix and pinocchio's rpyToMatrix agree to 1e-12."""
+def _rpy_reference(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
+    """``Rz(yaw)·Ry(pitch)·Rx(roll)`` from the elementary rotations."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    out: NDArray[np.float64] = rz @ ry @ rx
+    return out
+
+
+def test_rpy_to_matrix_is_the_documented_convention_over_random_angles() -> None:
+    """pinocchio's rpyToMatrix, which the simulator uses, is ``Rz·Ry·Rx`` to 1e-12."""
     rng = np.random.default_rng(20261216)
     angles = rng.uniform(-2 * math.pi, 2 * math.pi, size=(5000, 3))
     worst = max(
-        float(np.abs(rpy_matrix(r, p, y) - pin.rpy.rpyToMatrix(r, p, y)).max())
+        float(np.abs(_rpy_reference(r, p, y) - pin.rpy.rpyToMatrix(r, p, y)).max())
         for r, p, y in angles
     )
     assert worst < 1e-12
@@ -352,8 +364,7 @@ def test_rpy_matrix_matches_pinocchio_over_random_angles() -> None:
 
 def test_body_velocity_rotates_into_the_vehicle_frame() -> None:
     pose = np.array([0.0, 0.0, 0.0, 0.1, -0.2, math.pi / 2])
-    R = rpy_matrix(0.1, -0.2, math.pi / 2)
-    np.testing.assert_allclose(R, pin.rpy.rpyToMatrix(0.1, -0.2, math.pi / 2), atol=1e-12)
+    R = pin.rpy.rpyToMatrix(0.1, -0.2, math.pi / 2)
     v = np.array([1.0, 2.0, 3.0, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(R @ body_linear_velocity(pose, v), v[:3], atol=1e-12)
 
@@ -486,7 +497,7 @@ def test_dvl_reports_vehicle_frame_velocity() -> None:
     rotated = 0
     for o in outs:
         pose, vel = motion.pose(o.t_measured), motion.velocity(o.t_measured)
-        R = rpy_matrix(*pose[3:])
+        R = pin.rpy.rpyToMatrix(*pose[3:])
         np.testing.assert_allclose(R @ np.array(o.velocity), vel[:3], atol=1e-12)
         rotated += not np.allclose(np.array(o.velocity), vel[:3], atol=1e-3)
         samples = o.as_nav_samples()
@@ -752,7 +763,7 @@ def test_ground_truth_composes_vehicle_mount_and_fk() -> None:
     for t in (0.0, 3.3, 12.0):
         pose = motion.pose(t)
         worldMvehicle = pose_to_se3(pose)
-        np.testing.assert_allclose(worldMvehicle.rotation, rpy_matrix(*pose[3:]), atol=1e-12)
+        np.testing.assert_allclose(worldMvehicle.rotation, _rpy_reference(*pose[3:]), atol=1e-12)
         expected = worldMvehicle * vehicleMarm * kin.fk(q)
         got = truth.tool_pose(t, q)
         assert got.isApprox(expected, 1e-12)

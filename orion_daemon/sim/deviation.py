@@ -14,9 +14,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
-
-from orion_daemon.sim.vehicle import rpy_matrix
 
 FloatArray = NDArray[np.float64]
 
@@ -92,7 +91,7 @@ def intended_tool(
     in the vehicle and the vehicle pose ``vehicle_ref`` (6-vector).
     """
     v = np.asarray(vehicle_ref, dtype=np.float64)
-    Rw = rpy_matrix(float(v[3]), float(v[4]), float(v[5]))
+    Rw: FloatArray = pin.rpy.rpyToMatrix(float(v[3]), float(v[4]), float(v[5]))
     pos: FloatArray = master_pos @ Rw.T + v[:3]
     rot: FloatArray = np.einsum("ij,...jk->...ik", Rw, master_rot)
     return pos, rot

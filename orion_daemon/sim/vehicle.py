@@ -1,10 +1,11 @@
 """True vehicle motion: 6-DOF pose ``(x, y, z, roll, pitch, yaw)`` and its rate at time t.
 
 Poses follow :mod:`orion_daemon.core.records`: world frame, metres and radians,
-rotation ``Rz(yaw)·Ry(pitch)·Rx(roll)``. ``velocity(t)`` is the exact time
-derivative of the pose vector (world-frame linear velocity and Euler-angle
-rates), not a body twist; :func:`body_linear_velocity` turns it into the
-vehicle-frame velocity a DVL measures.
+rotation ``Rz(yaw)·Ry(pitch)·Rx(roll)`` (pinocchio's ``rpy.rpyToMatrix``).
+``velocity(t)`` is the exact time derivative of the pose vector (world-frame
+linear velocity and Euler-angle rates), not a body twist;
+:func:`body_linear_velocity` turns it into the vehicle-frame velocity a DVL
+measures.
 
 Reading of the seed paper's gantry trajectories
 -----------------------------------------------
@@ -34,6 +35,7 @@ from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 Vec = NDArray[np.float64]
@@ -51,23 +53,9 @@ class VehicleMotion(Protocol):
         ...
 
 
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> Vec:
-    """``Rz(yaw)·Ry(pitch)·Rx(roll)`` (same as pinocchio's ``rpyToMatrix``)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
 def body_linear_velocity(pose: Vec, velocity: Vec) -> Vec:
     """World-frame linear velocity rotated into the vehicle frame (what a DVL sees)."""
-    R = rpy_matrix(float(pose[3]), float(pose[4]), float(pose[5]))
+    R: Vec = pin.rpy.rpyToMatrix(float(pose[3]), float(pose[4]), float(pose[5]))
     out: Vec = R.T @ velocity[:3]
     return out
 
@@ -396,7 +384,7 @@ class IrregularMotion:
         if self._body is not None:
             b = self._body.pose(t)[:3]
             p = p.copy()
-            p[:3] += rpy_matrix(float(p[3]), float(p[4]), float(p[5])) @ b
+            p[:3] += pin.rpy.rpyToMatrix(float(p[3]), float(p[4]), float(p[5])) @ b
         return p
 
     def velocity(self, t: float) -> Vec:
@@ -408,5 +396,5 @@ class IrregularMotion:
             d_roll, d_pitch, d_yaw = _rpy_partials(roll, pitch, yaw)
             r_dot = d_roll * v[3] + d_pitch * v[4] + d_yaw * v[5]
             v = v.copy()
-            v[:3] += r_dot @ b + rpy_matrix(roll, pitch, yaw) @ bd
+            v[:3] += r_dot @ b + pin.rpy.rpyToMatrix(roll, pitch, yaw) @ bd
         return v
