@@ -340,14 +340,9 @@ def test_body_frame_surge_moves_along_the_vehicle_heading() -> None:
 
 
 def _rpy_reference(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
-    """``Rz(yaw)·Ry(pitch)·Rx(roll)`` from the elementary rotations."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    out: NDArray[np.float64] = rz @ ry @ rx
+    """``Rz(yaw)·Ry(pitch)·Rx(roll)`` as three rotations about the axes (exponential map)."""
+    x, y, z = np.eye(3)
+    out: NDArray[np.float64] = pin.exp3(yaw * z) @ pin.exp3(pitch * y) @ pin.exp3(roll * x)
     return out
 
 
