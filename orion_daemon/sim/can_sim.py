@@ -62,7 +62,14 @@ from numpy.typing import NDArray
 from orion_daemon.can.codec import Codec
 from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.core.errors import ConfigError
-from orion_daemon.core.records import CommandAux, CommandHalf, MarginRecord, Record, StatusRecord
+from orion_daemon.core.records import (
+    CommandAux,
+    CommandHalf,
+    InputsRecord,
+    MarginRecord,
+    Record,
+    StatusRecord,
+)
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.kinematics import arm_kinematics
 from orion_daemon.runtime.clock import Clock
@@ -191,6 +198,7 @@ class CanSimulator:
         self._was_holding = self.plant.timed_out
         self.last_status: StatusRecord | None = None
         self.last_margin: MarginRecord | None = None
+        self.last_inputs: InputsRecord | None = None
         self._t0: float | None = None
         self._t_synced = 0.0
         self._nav_buffer: deque[NavOutput] = deque()
@@ -247,6 +255,8 @@ class CanSimulator:
         elif isinstance(rec, MarginRecord):
             self.last_margin = rec
             self.counters.margin_received += 1
+        elif isinstance(rec, InputsRecord):
+            self.last_inputs = rec
 
     # ------------------------------------------------------------ send
     def _send(self, role: str, values: Sequence[float]) -> None:

@@ -1,12 +1,12 @@
 """The simulator's side of the wire: which frames it hears and sends, and how.
 
 It hears the daemon's commands (CRC and alive counter checked per frame ID,
-as a real arm controller would) and its heartbeat (``status``,
-``status_margin``); it sends the master arm, the arm's telemetry and the
-navigation frames, each role with its own alive counter. Attitudes go out
-wrapped to the DBC's ranges (:func:`wrap_attitude`), and the simulator's and
-the daemon's configurations must describe the same wire
-(:func:`check_same_wire`) though their worlds may differ.
+as a real arm controller would) and its heartbeat
+(:data:`~orion_daemon.config.model.STATUS_ROLES`); it sends the master arm,
+the arm's telemetry and the navigation frames, each role with its own alive
+counter. Attitudes go out wrapped to the DBC's ranges (:func:`wrap_attitude`),
+and the simulator's and the daemon's configurations must describe the same
+wire (:func:`check_same_wire`) though their worlds may differ.
 """
 
 from __future__ import annotations
@@ -18,11 +18,10 @@ from typing import Any
 
 from orion_daemon.can.codec import Codec
 from orion_daemon.can.edge import CanEdge, RecordSink
-from orion_daemon.config.model import BusConfig, Config
+from orion_daemon.config.model import STATUS_ROLES, BusConfig, Config
 from orion_daemon.core.errors import ConfigError
 
 COMMAND_ROLES = ("command_a", "command_b", "command_aux")
-HEARTBEAT_ROLES = ("status", "status_margin")
 MASTER_ROLES = ("master_a", "master_b", "master_aux")
 FEEDBACK_ROLES = ("feedback_a", "feedback_b", "feedback_aux")
 NAV_ROLES = ("nav_pos_xy", "nav_pos_z", "nav_attitude", "nav_velocity")
@@ -78,9 +77,9 @@ def sim_edge(
     """
     status_s = 1.0 / cfg.tasks.status_hz
     resync = {codec.frame_id(r): command_timeout_s for r in COMMAND_ROLES}
-    resync[codec.frame_id("status")] = 3.0 * status_s
-    resync[codec.frame_id("status_margin")] = 3.0 * status_s
-    listen = ((cfg.can.command.bus, COMMAND_ROLES), (cfg.can.status.bus, HEARTBEAT_ROLES))
+    for role in STATUS_ROLES:
+        resync[codec.frame_id(role)] = 3.0 * status_s
+    listen = ((cfg.can.command.bus, COMMAND_ROLES), (cfg.can.status.bus, STATUS_ROLES))
     return CanEdge.from_config(cfg, codec, now, sink, listen, resync, buses=buses, log=log)
 
 
