@@ -25,7 +25,7 @@ refuse (a build without compensated mode does); the refusal is recorded in
 
 :func:`tip_deviation` scores a run: the tool tip's world-frame displacement
 from where it was when compensation engaged (see
-:class:`~orion_daemon.sim.can_sim.TipDeviation`).
+:class:`~orion_daemon.sim.deviation.TipDeviation`).
 """
 
 from __future__ import annotations
@@ -46,19 +46,15 @@ from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.core.modes import Mode
 from orion_daemon.runtime.clock import Clock, VirtualClock
 from orion_daemon.runtime.daemon import Daemon
-from orion_daemon.sim.can_sim import (
-    CanSimulator,
-    SimLog,
-    TipDeviation,
-    check_same_wire,
-    engage_time,
-    intended_tool,
-    rotation_angle_deg,
-)
+from orion_daemon.sim.can_sim import CanSimulator
+from orion_daemon.sim.deviation import TipDeviation, intended_tool, rotation_angle_deg
+from orion_daemon.sim.master import engage_time
 from orion_daemon.sim.oracle import TruthPredictor
 from orion_daemon.sim.paths import DEFAULT_PLANT
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master
+from orion_daemon.sim.simlog import SimLog
+from orion_daemon.sim.wire import check_same_wire
 
 ControllerName = Literal["uncompensated", "paper", "ours", "oracle"]
 #: Turns the hardware configuration into the one a controller variant runs with.
@@ -209,7 +205,7 @@ def tip_deviation(log: SimLog, t_from: float, t_to: float | None = None) -> TipD
     The reference is the first logged sample at or after ``t_from``; every sample
     in ``[t_from, t_to]`` counts. A moving master's intended motion is not a
     deviation, and the orientation is scored too: see
-    :class:`~orion_daemon.sim.can_sim.TipDeviation`.
+    :class:`~orion_daemon.sim.deviation.TipDeviation`.
     """
     t_end = math.inf if t_to is None else t_to
     sel = (log.t >= t_from) & (log.t <= t_end)
@@ -252,6 +248,39 @@ def _controller(controller: Controller) -> tuple[str, ConfigOverride | None]:
     return getattr(controller, "__name__", "custom"), controller
 
 
+def _run_length(scenario: Scenario, duration_s: float | None) -> tuple[Scenario, float]:
+    """The run's duration (default: the scenario's), and the scenario made long enough."""
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    if not duration > 0:
+        raise ValueError(f"duration_s must be > 0, got {duration}")
+    if duration > scenario.duration_s:
+        # the drift vehicle is generated for the scenario's duration: make it long enough
+        scenario = dataclasses.replace(scenario, duration_s=duration)
+    return scenario, duration
+
+
+def _engage_at(scenario: Scenario, duration: float, engage_at_s: float | None) -> float | None:
+    """When compensation is asked for: as given, else the scenario operator's switch."""
+    t_engage = (
+        engage_at_s if engage_at_s is not None else engage_time(build_master(scenario), duration)
+    )
+    if t_engage is not None and not 0.0 <= t_engage <= duration:
+        raise ValueError(f"engage_at_s must lie in [0, {duration}] s, got {t_engage}")
+    return t_engage
+
+
+def _open_on_one_clock(clock: VirtualClock, daemon: Daemon, sim: CanSimulator) -> None:
+    """Open both processes' buses (or neither) and let the clock drain them as it settles."""
+    daemon.open()
+    try:
+        sim.open()
+    except BaseException:
+        daemon.edge.close()
+        raise
+    clock.add_pump(daemon.edge.pump)
+    clock.add_pump(sim.edge.pump)
+
+
 async def run_cosim_async(
     cfg: Config,
     scenario: Scenario,
@@ -268,22 +297,13 @@ async def run_cosim_async(
     """:func:`run_cosim` on the running event loop."""
     wall0 = time.perf_counter()
     name, override = _controller(controller)
-    duration = scenario.duration_s if duration_s is None else float(duration_s)
-    if not duration > 0:
-        raise ValueError(f"duration_s must be > 0, got {duration}")
-    if duration > scenario.duration_s:
-        # the drift vehicle is generated for the scenario's duration: make it long enough
-        scenario = dataclasses.replace(scenario, duration_s=duration)
+    scenario, duration = _run_length(scenario, duration_s)
     run_seed = scenario.seed if seed is None else seed
     world_cfg = cfg if sim_cfg is None else sim_cfg
     if override is not None:
         cfg = override(cfg)
     check_same_wire(cfg, world_cfg)
-    t_engage = (
-        engage_at_s if engage_at_s is not None else engage_time(build_master(scenario), duration)
-    )
-    if t_engage is not None and not 0.0 <= t_engage <= duration:
-        raise ValueError(f"engage_at_s must lie in [0, {duration}] s, got {t_engage}")
+    t_engage = _engage_at(scenario, duration, engage_at_s)
     plant = plant_params if plant_params is not None else load_plant_params(DEFAULT_PLANT)
 
     clock = VirtualClock()
@@ -295,14 +315,7 @@ async def run_cosim_async(
         ctl.predictor = TruthPredictor(sim.motion, ctl.predictor.lookahead_s, sim.scenario_time)
     engage: list[EngageOutcome] = []
     stop = asyncio.Event()
-    daemon.open()
-    try:
-        sim.open()
-    except BaseException:
-        daemon.edge.close()
-        raise
-    clock.add_pump(daemon.edge.pump)
-    clock.add_pump(sim.edge.pump)
+    _open_on_one_clock(clock, daemon, sim)
 
     async def engage_task(t: float) -> None:
         await clock.sleep_until(t)
