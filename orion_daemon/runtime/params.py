@@ -9,11 +9,14 @@ the range, the same range the config loader enforces.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from orion_daemon.config.tunables import TunableSpec, Value
+from orion_daemon.config.tunables import TUNABLES, TunableSpec, Value
+from orion_daemon.core.modes import Mode
+from orion_daemon.motion.controller import Controller
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,3 +98,51 @@ class ParamRegistry:
             raise ValueError(
                 f"{name}: no such parameter (known: {', '.join(self.names()) or 'none'})"
             ) from None
+
+
+def register_tunables(registry: ParamRegistry, ctl: Controller, mode: Callable[[], Mode]) -> None:
+    """Every tunable of the config's table, read from and applied to the live sections.
+
+    A change is applied by replacing the section with ``dataclasses.replace``
+    and running its ``check()``, the same validation the config file gets. A
+    predictor change builds a new predictor, so it is refused while
+    compensating (``mode``: the daemon's current mode).
+    """
+    sections: dict[str, Callable[[], object]] = {
+        "predictor": lambda: ctl.predictor_cfg,
+        "predictor.paper": lambda: ctl.predictor_cfg.paper,
+        "predictor.kalman": lambda: ctl.predictor_cfg.kalman,
+        "compensation": lambda: ctl.params,
+    }
+
+    def get(spec: TunableSpec) -> Callable[[], Any]:
+        section = sections[spec.section]
+        return lambda: getattr(section(), spec.field)
+
+    def apply(spec: TunableSpec) -> Callable[[Any], None]:
+        def set_value(value: Any) -> None:
+            changes = {spec.field: value}
+            if spec.section == "compensation":
+                params = dataclasses.replace(ctl.params, **changes)
+                params.check()
+                ctl.params = params
+            elif spec.section == "predictor.paper":
+                ctl.set_paper_params(**changes)
+            elif mode() == Mode.COMPENSATED:
+                raise ValueError(
+                    f"{spec.name}: cannot change while compensating (a new predictor "
+                    "needs warm-up; bypass first)"
+                )
+            elif spec.section == "predictor.kalman":
+                kalman = dataclasses.replace(ctl.predictor_cfg.kalman, **changes)
+                kalman.check()
+                ctl.set_predictor(dataclasses.replace(ctl.predictor_cfg, kalman=kalman))
+            else:
+                cfg = dataclasses.replace(ctl.predictor_cfg, **{spec.field: value})
+                cfg.check()
+                ctl.set_predictor(cfg)
+
+        return set_value
+
+    for spec in TUNABLES:
+        registry.register(Tunable(spec, get(spec), apply(spec)))
