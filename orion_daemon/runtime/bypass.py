@@ -27,11 +27,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
-from orion_daemon.can.edge import CanEdge
 from orion_daemon.config.model import Config
 from orion_daemon.core.modes import Mode
 from orion_daemon.motion.controller import Controller
@@ -52,19 +50,17 @@ class Bypass:
         inputs: Inputs,
         output: CommandOutput,
         controller: Controller,
-        edge: CanEdge,
         mode: Callable[[], Mode],
         stopping: Callable[[], bool],
-        log: Any,
     ) -> None:
         self.cfg = cfg
         self.inputs = inputs
         self.output = output
         self.controller = controller
-        self.edge = edge
+        self.edge = output.edge
+        self.log = output.log
         self._mode = mode
         self._stopping = stopping
-        self.log = log
         self.returning = False
         self.hold = True  # nothing usable yet
         self._passthrough_t = -math.inf  # last bypass passthrough send

@@ -8,7 +8,9 @@ stop. The parts, each owning its own state:
 * :class:`~orion_daemon.runtime.output.CommandOutput`: the command and its sets on the bus;
 * :class:`~orion_daemon.runtime.bypass.Bypass`: passthrough, holding, the join, TX failures;
 * :class:`~orion_daemon.runtime.heartbeat.Heartbeat`: status bits, status frames, snapshot;
-* :func:`~orion_daemon.runtime.params.register_tunables`: the live tunables.
+* :class:`~orion_daemon.runtime.stop.PlannedStop`: a requested stop, bounded in time;
+* :func:`~orion_daemon.runtime.params.register_tunables`: the live tunables;
+* :func:`~orion_daemon.runtime.timing.task_phases`: when each task falls due.
 
 All control work happens on the asyncio loop thread: record callbacks from the
 CAN edge and periodic tasks on the injected clock. State is shared by
@@ -37,7 +39,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar, overload
+from typing import Any
 
 import numpy as np
 import structlog
@@ -58,14 +60,11 @@ from orion_daemon.runtime.inputs import INPUT_ROLES, Inputs
 from orion_daemon.runtime.notify import SystemdNotifier, WatchdogGate
 from orion_daemon.runtime.output import CommandOutput
 from orion_daemon.runtime.params import ParamRegistry, register_tunables
+from orion_daemon.runtime.parts import PartAttr
 from orion_daemon.runtime.stop import EXIT_STOP_MAX_S, PlannedStop
-from orion_daemon.runtime.timing import GcPauses, TaskTiming, run_periodic
+from orion_daemon.runtime.timing import GcPauses, run_periodic, task_phases, task_timings
 
 __all__ = ["EXIT_STOP_MAX_S", "INPUT_ROLES", "MARGIN_STEPS_PER_TICK", "Daemon", "ModeResult"]
-
-STAGGER_S = 20e-6  # between the deadlines of consecutive tasks (Daemon.phases)
-
-T = TypeVar("T")
 
 
 class _Shutdown(Exception):
@@ -79,48 +78,25 @@ class ModeResult:
     message: str
 
 
-class _Part(Generic[T]):
-    """A daemon attribute that lives in one of its parts: read and written there."""
-
-    def __init__(self, part: str, attr: str | None = None) -> None:
-        self.part = part
-        self.attr = attr or ""
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.attr = self.attr or name
-
-    @overload
-    def __get__(self, obj: None, owner: type | None = None) -> _Part[T]: ...
-    @overload
-    def __get__(self, obj: object, owner: type | None = None) -> T: ...
-    def __get__(self, obj: object | None, owner: type | None = None) -> T | _Part[T]:
-        if obj is None:
-            return self
-        return getattr(getattr(obj, self.part), self.attr)  # type: ignore[no-any-return]
-
-    def __set__(self, obj: object, value: T) -> None:
-        setattr(getattr(obj, self.part), self.attr, value)
-
-
 class Daemon:
     """One orion-daemon instance. ``run()`` until ``stop`` is set."""
 
     # Inputs (orion_daemon.runtime.inputs)
-    timeouts = _Part[dict[str, float]]("inputs")
-    master_q = _Part[list[float | None]]("inputs")
-    feedback_q = _Part[list[float | None]]("inputs")
-    arm_fault = _Part[int]("inputs")
-    deadman_pressed = _Part[bool]("inputs")
-    nav_pose = _Part[list[float | None]]("inputs")
+    timeouts = PartAttr[dict[str, float]]("inputs")
+    master_q = PartAttr[list[float | None]]("inputs")
+    feedback_q = PartAttr[list[float | None]]("inputs")
+    arm_fault = PartAttr[int]("inputs")
+    deadman_pressed = PartAttr[bool]("inputs")
+    nav_pose = PartAttr[list[float | None]]("inputs")
     # Command output (orion_daemon.runtime.output)
-    command_q = _Part[list[float] | None]("output")
-    command_jaw = _Part[float | None]("output")
-    tx_outage = _Part[bool]("output")
-    commands_sent = _Part[int]("output")
-    clamp_count = _Part[list[int]]("output")
+    command_q = PartAttr[list[float] | None]("output")
+    command_jaw = PartAttr[float | None]("output")
+    tx_outage = PartAttr[bool]("output")
+    commands_sent = PartAttr[int]("output")
+    clamp_count = PartAttr[list[int]]("output")
     # Bypass (orion_daemon.runtime.bypass)
-    returning = _Part[bool]("bypass")
-    bypass_hold = _Part[bool]("bypass", "hold")
+    returning = PartAttr[bool]("bypass")
+    bypass_hold = PartAttr[bool]("bypass", "hold")
 
     def __init__(
         self,
@@ -152,12 +128,7 @@ class Daemon:
         )
         self.mode = INITIAL_MODE
         self.fault_reason: str | None = None
-        self.timing = {
-            "predictor": TaskTiming("predictor", 1.0 / cfg.tasks.predictor_hz),
-            "compensation": TaskTiming("compensation", 1.0 / cfg.tasks.compensation_hz),
-            "command": TaskTiming("command", 1.0 / cfg.tasks.command_hz),
-            "status": TaskTiming("status", 1.0 / cfg.tasks.status_hz),
-        }
+        self.timing = task_timings(cfg.tasks)
         self.gc_pauses = GcPauses()
         self.started = False
         self.kin = arm_kinematics(cfg)
@@ -173,16 +144,7 @@ class Daemon:
         )
         mode = self._current_mode
         self.output = CommandOutput(cfg, self.codec, self.edge, clock, mode, self.log)
-        self.bypass = Bypass(
-            cfg,
-            self.inputs,
-            self.output,
-            self.controller,
-            self.edge,
-            mode,
-            self._stopping,
-            self.log,
-        )
+        self.bypass = Bypass(cfg, self.inputs, self.output, self.controller, mode, self._stopping)
         self.planned_stop = PlannedStop(
             clock, self.output, self.bypass, self.controller, mode, self.log
         )
@@ -453,23 +415,8 @@ class Daemon:
         }
 
     def phases(self) -> dict[str, float]:
-        """Offset of each task's deadlines from the shared origin, seconds.
-
-        Staggered (the real daemon): the tasks fall due a few microseconds
-        apart, command first, then predictor, compensation (it reads the fresh
-        prediction) and status. Ties between equal deadlines are broken by the
-        loop's timer heap in no particular order, so with equal deadlines a
-        command tick could wait behind the IK solve; microsecond offsets fix
-        the order and still let one wake-up serve them all (offsets of a
-        fraction of the period cost a wake-up per task: with no inputs, at
-        SCHED_FIFO, 10 s from /proc on a busy 2-core machine, 1.8-1.9 % of one
-        core against 2.2-2.7 %; ``tools/bench_realtime.py`` prints it as
-        ``no_inputs``). Unstaggered (virtual time, where a
-        tick takes no time, and replay, which counts ``k·period`` from the
-        origin) every task falls due at ``k·period``.
-        """
-        order = ("command", "predictor", "compensation", "status")
-        return {name: (i * STAGGER_S if self.stagger else 0.0) for i, name in enumerate(order)}
+        """Offset of each task's deadlines from the shared origin (timing.task_phases)."""
+        return task_phases(self.stagger)
 
     async def run(
         self,

@@ -1,4 +1,8 @@
-"""Periodic tasks on an injected clock, with period/lateness/compute histograms."""
+"""Periodic tasks on an injected clock, with period/lateness/compute histograms.
+
+Also when the daemon's tasks fall due (:func:`task_phases`) and the timing record
+each one keeps (:func:`task_timings`).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +13,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from orion_daemon.config.model import TaskRates
 from orion_daemon.runtime.clock import Clock
+
+STAGGER_S = 20e-6  # between the deadlines of consecutive tasks (task_phases)
+#: The daemon's tasks in the order they fall due within one instant.
+TASK_ORDER = ("command", "predictor", "compensation", "status")
 
 # Log-spaced bucket edges from 1 µs to ~10 s: fine enough for p50/p99 read-outs.
 _EDGES_S: tuple[float, ...] = tuple(1e-6 * 10 ** (i / 10) for i in range(71))
@@ -134,7 +143,7 @@ async def run_periodic(
     Deadlines are ``origin + phase_s + k·period`` (``origin`` defaults to now):
     tasks given one origin and different phases never fall due at the same
     instant, so one does not wait behind another's compute (see
-    :meth:`orion_daemon.daemon.Daemon.phases`).
+    :func:`task_phases`).
 
     A tick that ends after the next deadline counts as an overrun and the
     schedule skips the missed deadlines instead of bursting to catch up.
@@ -161,3 +170,32 @@ async def run_periodic(
             missed = math.floor(behind / period) + 1
             timing.overruns += missed
             k += missed
+
+
+def task_timings(rates: TaskRates) -> dict[str, TaskTiming]:
+    """A timing record for each of the daemon's tasks, at its configured period."""
+    return {
+        "predictor": TaskTiming("predictor", 1.0 / rates.predictor_hz),
+        "compensation": TaskTiming("compensation", 1.0 / rates.compensation_hz),
+        "command": TaskTiming("command", 1.0 / rates.command_hz),
+        "status": TaskTiming("status", 1.0 / rates.status_hz),
+    }
+
+
+def task_phases(stagger: bool) -> dict[str, float]:
+    """Offset of each task's deadlines from the shared origin, seconds.
+
+    Staggered (the real daemon): the tasks fall due a few microseconds
+    apart, command first, then predictor, compensation (it reads the fresh
+    prediction) and status. Ties between equal deadlines are broken by the
+    loop's timer heap in no particular order, so with equal deadlines a
+    command tick could wait behind the IK solve; microsecond offsets fix
+    the order and still let one wake-up serve them all (offsets of a
+    fraction of the period cost a wake-up per task: with no inputs, at
+    SCHED_FIFO, 10 s from /proc on a busy 2-core machine, 1.8-1.9 % of one
+    core against 2.2-2.7 %; ``tools/bench_realtime.py`` prints it as
+    ``no_inputs``). Unstaggered (virtual time, where a
+    tick takes no time, and replay, which counts ``k·period`` from the
+    origin) every task falls due at ``k·period``.
+    """
+    return {name: (i * STAGGER_S if stagger else 0.0) for i, name in enumerate(TASK_ORDER)}
