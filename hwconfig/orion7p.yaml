@@ -51,8 +51,11 @@ logging:
 # Compensated mode, tuned on the co-simulation benchmark (tools/bench_compensation.py;
 # docs/results/). The lookahead (latency_s + horizon_s = 0.15 s) stands for the
 # delay from command to arm motion (simulated servo: ~0.22 s, measured) minus
-# what the feed-forward already leads by, not the paper's 1 s; less process
-# noise than the predictor's defaults makes the feed-forward velocity quieter.
+# what the feed-forward already leads by, not the paper's 1 s. The process
+# noise below is where each axis' adaptation starts (predictor.kalman
+# adapt_*: it settles where the innovations match the model, 0.3x to 1000x
+# of it), so a smooth sea keeps a quiet feed-forward and a rough one is
+# still followed.
 predictor:
   kind: kalman
   kalman:

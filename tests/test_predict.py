@@ -177,6 +177,27 @@ def test_unmodelled_motion_inflates_noise_instead_of_gating() -> None:
     assert err < fixed_err
 
 
+def test_process_noise_scale_settles_where_the_innovations_match_the_model() -> None:
+    """From the shipped (smooth-sea) process noise: rough motion raises the scale
+    until the NIS averages about 1, a clean circle does not; and the raised
+    filter predicts the rough motion better than one held at the configured noise."""
+    shipped = {"q_accel_translation": 1e-5, "q_omega2": 1e-4}
+    rough, held = kalman(**shipped), kalman(**shipped, adapt_alpha=0.0)
+    err = evaluate(rough, TwoTone(), 5.0, 0.2, 0.003, seed=8, axes=(0, 1))
+    held_err = evaluate(held, TwoTone(), 5.0, 0.2, 0.003, seed=8, axes=(0, 1))
+    scales = [rough._axes[i].qscale for i in (0, 1)]
+    assert min(scales) > 10.0, scales
+    assert err < 0.7 * held_err, (err, held_err)
+    smooth = kalman(**shipped)
+    evaluate(smooth, circle(0.2, 0.05), 5.0, 0.2, 0.003, seed=8, axes=(0, 1))
+    scales = [smooth._axes[i].qscale for i in (0, 1)]
+    assert max(scales) < 5.0, scales
+    # The running NIS mean of the adapted axes is near 1 (consistent), both cases.
+    for pred in (rough, smooth):
+        nis = [pred._axes[i].nis for i in (0, 1)]
+        assert all(0.3 < n < 3.0 for n in nis), nis
+
+
 def test_paper_has_no_gate() -> None:
     p = PaperPredictor()
     ramp = Ramp((0.0,) * 6, (0.1, 0.0, 0.0, 0.0, 0.0, 0.0))

@@ -85,11 +85,16 @@ class KalmanParams:
     q_rotation: float = 0.01
     #: ca: time constant with which the extrapolated acceleration decays, s.
     accel_decay_s: float = 0.6
-    #: Process-noise adaptation: EMA coefficient of each axis' normalised
-    #: innovation squared (NIS) per fix (0 disables); while the NIS mean exceeds
-    #: 1 the model's process noise is scaled by it, at most by ``adapt_limit``.
+    #: Process-noise adaptation (NIS matching): per position fix, the log of each
+    #: axis' process-noise scale moves by ``adapt_alpha``·(NIS − 1), the NIS clipped
+    #: at ``adapt_clip`` (an outlier barely moves it), the scale kept within
+    #: [``adapt_floor``, ``adapt_limit``] of the configured noise. A consistent
+    #: filter's NIS averages 1: larger means the motion is rougher than the
+    #: model assumes (it lags), smaller that it is smoother. 0 disables.
     adapt_alpha: float = 0.1
-    adapt_limit: float = 100.0
+    adapt_floor: float = 0.3
+    adapt_limit: float = 1000.0
+    adapt_clip: float = 9.0
     #: Innovation gate: reject when y²/S exceeds this chi-square value (1 dof).
     gate_chi2: float = 25.0
     #: Robust update: an innovation beyond ``huber_k`` σ (of S) is believed
@@ -149,6 +154,10 @@ class KalmanParams:
             raise Invalid("adapt_alpha", self.adapt_alpha, "a value in [0, 1]")
         if not self.adapt_limit >= 1.0:
             raise Invalid("adapt_limit", self.adapt_limit, "a factor >= 1")
+        if not 0.0 < self.adapt_floor <= 1.0:
+            raise Invalid("adapt_floor", self.adapt_floor, "a factor in (0, 1]")
+        if not self.adapt_clip >= 1.0:
+            raise Invalid("adapt_clip", self.adapt_clip, "a chi-square value >= 1")
         if not self.gate_chi2 >= 1.0:
             raise Invalid("gate_chi2", self.gate_chi2, "a chi-square threshold >= 1")
         if not 0.0 <= self.huber_k <= self.gate_chi2**0.5:

@@ -57,10 +57,15 @@ class _AxisFilter:
         self.nis = 1.0  # running mean of the normalised innovation squared
         self.qscale = 1.0  # process-noise inflation it drives
 
-    def adapt(self, nis: float, alpha: float, limit: float) -> None:
-        """Inflate the process noise while innovations stay larger than the model expects."""
+    def adapt(self, nis: float, alpha: float, floor: float, limit: float) -> None:
+        """Move the process-noise scale so that the NIS averages 1 (its log integrates NIS − 1).
+
+        An integrator, not a proportional scale: the scale settles wherever the
+        innovations match the model, whatever factor that takes, in either
+        direction (``KalmanParams.adapt_alpha``).
+        """
         self.nis += alpha * (nis - self.nis)
-        self.qscale = min(max(self.nis, 1.0), limit)
+        self.qscale = min(max(self.qscale * math.exp(alpha * (nis - 1.0)), floor), limit)
 
     def propagated(self, dt: float) -> tuple[list[float], list[list[float]]]:
         """State and covariance ``dt`` after the filter time (not stored)."""
@@ -287,10 +292,18 @@ class KalmanPredictor:
     the others (~7 cm, paper ~6 cm) — what is unpredictable at 1 s stays so.
 
     Process noise scales with each sample's own interval, so irregular rates
-    and missed fixes need nothing special. It is also inflated while an
-    axis' innovations stay larger than the model expects (running mean of
-    the normalised innovation squared, ``adapt_alpha``), so unmodelled motion
-    widens the filter instead of tripping the gate fix after fix. Pose fixes measure ``p``; DVL
+    and missed fixes need nothing special. Its scale is also adapted per axis
+    so that the normalised innovation squared averages 1 (``adapt_alpha``:
+    the scale's log integrates NIS − 1): the configured noise is only where
+    it starts. Rough, several-period motion the model does not capture
+    raises it until the filter keeps up; smooth motion lowers it. Why an
+    integrator: a scale proportional to the NIS mean (the previous design)
+    settles where the inflation has brought the NIS down, short of what the
+    motion needs; on two seeded cases of ``tools/bench_robustness.py --quick``
+    (4.6-9.5 s periods, ±3° roll) the tool's RMS deviation went from 12.1 and
+    10.5 cm (uncompensated 13.4 and 11.5) to 6.6 and 5.1 cm; on the public
+    scenarios the change is within ±0.06 cm per axis except 20/20/0 cm at
+    10 cm/s (x 8.36 to 8.62 cm), where the arm's speed limits it. Pose fixes measure ``p``; DVL
     samples measure ``v`` of the translational axes after rotation from the
     vehicle frame into the world with the attitude estimate at the sample's
     time (isotropic DVL noise stays isotropic under rotation, so the per-axis
@@ -437,7 +450,7 @@ class KalmanPredictor:
             if p.noise_alpha > 0.0:
                 var = self._match_noise(i, y, s, P[0][0])
             if p.adapt_alpha > 0.0:
-                ax.adapt(min(nis, p.gate_chi2), p.adapt_alpha, p.adapt_limit)
+                ax.adapt(min(nis, p.adapt_clip), p.adapt_alpha, p.adapt_floor, p.adapt_limit)
             if not gated and p.huber_k > 0.0 and nis > p.huber_k * p.huber_k:
                 # Huber: believe a large innovation less, in proportion to its size
                 s = P[0][0] + var * math.sqrt(nis) / p.huber_k
