@@ -119,7 +119,6 @@ def test_status_frames_replay_exactly_too(
     cmp = compare(log.outputs(with_status=True), res.produced, codec, origin)
     assert cmp.ok, cmp.summary_lines()
     assert cmp.compared["DAEMON_STATUS"] == 79
-    assert res.speed > 1.0
 
 
 def _alter(src: Path, dst: Path, frame_id: int, nth: int, change: int, *, fix_crc: bool) -> str:

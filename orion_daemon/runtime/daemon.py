@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from orion_daemon.can.codec import Codec, CounterCheck
+from orion_daemon.can.codec import Codec
 from orion_daemon.can.edge import CanEdge
 from orion_daemon.config.model import BusConfig, Config
 from orion_daemon.core.modes import INITIAL_MODE, Mode, Status, transition_refusal
@@ -116,15 +116,15 @@ class Daemon:
         self.limits = cfg.arm.joints
         self.deadman = cfg.operator.deadman
         self.inputs = Inputs(cfg, self.codec, clock)
-        self.edge = CanEdge(
-            buses if buses is not None else cfg.can.buses,
+        self.edge = CanEdge.from_config(
+            cfg,
             self.codec,
             clock.now,
             self.on_record,
-            self.inputs.listen(),
-            counters=CounterCheck(self.inputs.resync()),
-            reject_log_interval_s=cfg.can.reject_log_interval_s,
-            log=self.log.bind(component="can"),
+            self.inputs.listen().items(),
+            self.inputs.resync(),
+            buses=buses,
+            log=self.log,
         )
         self.mode = INITIAL_MODE
         self.fault_reason: str | None = None
