@@ -274,11 +274,13 @@ class Codec:
         data: bytes | bytearray,
         t: float,
         counters: CounterCheck | None = None,
+        counter_t: float | None = None,
     ) -> Record | Rejected:
         """Decode one frame's payload; never raises for bad input.
 
         With ``counters``, the alive counter is supervised as well (inputs); without,
-        it is only reported (records of received commands carry it).
+        it is only reported (records of received commands carry it). ``counter_t``
+        is the time the counter check measures silences on (default ``t``).
         """
         spec = self.by_id.get(frame_id)
         if spec is None:
@@ -298,7 +300,7 @@ class Codec:
             return Rejected(Reason.DECODE_ERROR, frame_id, f"{spec.name}: {exc}")
         counter = int(raw["Counter"])
         if counters is not None:
-            bad = counters.check(frame_id, counter, t)
+            bad = counters.check(frame_id, counter, t if counter_t is None else counter_t)
             if bad is not None:
                 return Rejected(bad, frame_id, f"{spec.name}: counter {counter}")
         values = []

@@ -73,6 +73,8 @@ CAN_ERR_RESTARTED = 0x100
 CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
+#: python-can interfaces whose received frames carry the kernel's receive timestamp.
+KERNEL_STAMPED_INTERFACES = frozenset({"socketcan"})
 #: Errnos that mean the link itself is gone, not just one frame.
 LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF})
 
@@ -142,6 +144,14 @@ class CanEdge(BusSet):
         self._accept: dict[str, frozenset[int]] = {
             bus: frozenset(codec.frame_id(role) for role in roles) for bus, roles in listen.items()
         }
+        # Buses whose frames carry the kernel's receive timestamp (SocketCAN): the
+        # alive-counter check times silences on it, not on when the loop got to
+        # the frame, so a stall of this process (a backlog read late) never
+        # looks like a sender that went quiet and restarted, which would let
+        # one repeated frame through as fresh.
+        self._kernel_stamped = frozenset(
+            name for name, b in buses.items() if b.interface in KERNEL_STAMPED_INTERFACES
+        )
         self.stats = EdgeStats()
         #: bus -> what is wrong with it (errno name or controller state), while it lasts.
         self.bus_faults: dict[str, str] = {}
@@ -229,9 +239,12 @@ class CanEdge(BusSet):
             return Rejected(Reason.REMOTE_FRAME, fid, "remote frame")
         if msg.is_extended_id or fid not in self._accept.get(bus, ()):
             return Rejected(Reason.UNKNOWN_ID, fid, f"ID {fid:#x} not expected on bus {bus}")
+        stamp: float | None = None
         if msg.timestamp:
             self.stats.rx_latency_s = time.time() - float(msg.timestamp)
-        return self._codec.decode(fid, msg.data, self._now(), self._counters)
+            if bus in self._kernel_stamped:
+                stamp = float(msg.timestamp)
+        return self._codec.decode(fid, msg.data, self._now(), self._counters, stamp)
 
     def _reject(self, bus: str, rej: Rejected) -> None:
         self.stats.rejected[rej.reason.value] += 1
