@@ -35,7 +35,8 @@ How the limits are kept:
   target at rest is tried, then joints planned one by one) and if nothing fits
   the arm brakes: a time-optimal velocity-interface stop with
   ``Synchronization.No``, so each joint stops in its shortest distance. Output
-  positions are never clamped: that would be a velocity step.
+  positions are never clamped: that would be a velocity step. (The per-joint
+  stopping math is :mod:`orion_daemon.motion.stopping`.)
 * a stale target with non-zero target velocity would make ruckig coast on at
   that velocity forever once the plan is finished; a target that has been
   reached is therefore re-planned to rest at its position.
@@ -52,7 +53,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 from ruckig import (
     ControlInterface,
@@ -62,78 +62,31 @@ from ruckig import (
     Ruckig,
     RuckigError,
     Synchronization,
-    Trajectory,
 )
 
 from orion_daemon.config.limits import JointLimit
 from orion_daemon.core.records import JointVector
+from orion_daemon.motion.stopping import (
+    OK_RESULTS,
+    POSITION_TOLERANCE,
+    JointBounds,
+    max_stoppable_speed,
+    ruckig_error_name,
+    stopping_distance,
+)
+from orion_daemon.motion.trajectory_step import (
+    FEED_FORWARD_DROPPED,
+    HOLD,
+    POSITION_LIMIT_BRAKE,
+    REJECTED_TARGET,
+    RELATIVE_TOLERANCE,
+    STOPPED,
+    STOPPING,
+    UNSYNCHRONIZED,
+    TrajectoryStep,
+)
 
-#: Absolute slack, rad, on position limits (ruckig's extrema are floating-point).
-POSITION_TOLERANCE = 1e-9
-#: Relative slack on velocity, acceleration and jerk limits.
-RELATIVE_TOLERANCE = 1e-6
-
-# Result names beyond ruckig's own ("Working", "Finished", "Error…").
-FEED_FORWARD_DROPPED = "FeedForwardDropped"  # plan with target velocity refused; went to rest
-POSITION_LIMIT_BRAKE = "PositionLimitBrake"  # no plan stayed inside the position limits
-UNSYNCHRONIZED = "Unsynchronized"  # synchronised plan failed; joints planned one by one
-REJECTED_TARGET = "RejectedTarget"  # NaN/inf target: braking
-STOPPING = "Stopping"  # planned stop under way
-STOPPED = "Stopped"  # planned stop finished: at rest
-HOLD = "Hold"  # even the brake failed: state held unchanged (should not happen)
-
-_OK_RESULTS = (Result.Working, Result.Finished)
 _FLUSH = 1e-15  # |target v or a| below this is taken as zero
-
-
-@dataclass(frozen=True, slots=True)
-class TrajectoryStep:
-    """One output tick.
-
-    ``ok`` is False only when a target was unusable or ruckig reported an
-    error; the output is limit-respecting either way. ``result`` names what
-    produced the output (a ruckig result name or one of this module's names).
-    ``clamped`` says a target position or velocity was cut to the limits.
-    """
-
-    q: JointVector
-    v: JointVector
-    a: JointVector
-    ok: bool
-    result: str
-    clamped: bool
-
-
-def stopping_distance(v: float, a_max: float, j_max: float) -> float:
-    """Shortest jerk-limited distance to rest from speed ``|v|`` at zero acceleration."""
-    v = abs(v)
-    if v * j_max <= a_max * a_max:
-        # Triangular acceleration profile: two jerk phases of sqrt(v/j) each.
-        return v * math.sqrt(v / j_max)
-    return v * v / (2.0 * a_max) + v * a_max / (2.0 * j_max)
-
-
-def max_stoppable_speed(distance: float, a_max: float, j_max: float, dt: float) -> float:
-    """Largest speed v with ``v·dt + stopping_distance(v) <= distance`` (0 if distance <= 0)."""
-    if distance <= 0.0:
-        return 0.0
-    lo, hi = 0.0, 1.0
-    while hi * dt + stopping_distance(hi, a_max, j_max) <= distance:
-        hi *= 2.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if mid * dt + stopping_distance(mid, a_max, j_max) <= distance:
-            lo = mid
-        else:
-            hi = mid
-    return lo
-
-
-def _worst_stop_reach(vmax: float, amax: float, jmax: float, dt: float) -> float:
-    """Upper bound of the drift-then-stop distance of any in-limit target state."""
-    v_peak = vmax + amax * dt + amax * amax / (2.0 * jmax)
-    drift = vmax * dt + amax * dt * dt / 2.0
-    return drift + v_peak * amax / jmax + stopping_distance(v_peak, amax, jmax)
 
 
 class JointTrajectory:
@@ -161,43 +114,20 @@ class JointTrajectory:
         self._amax = [lim.acceleration for lim in limits]
         self._jmax = [lim.jerk for lim in limits]
         self._zeros = [0.0] * n
-        # Beyond this distance from both limits no target motion within the
-        # limits needs the (per-tick, pure-Python) stoppability checks.
-        self._far = [
-            _worst_stop_reach(lim.velocity, lim.acceleration, lim.jerk, dt) for lim in limits
-        ]
-        # Below this target speed no target acceleration within ±a_max needs cutting.
-        self._v_easy = [
-            lim.velocity
-            - lim.acceleration * dt
-            - lim.acceleration * lim.acceleration / (2.0 * lim.jerk)
-            for lim in limits
-        ]
+        self._bounds = tuple(JointBounds.of(lim, dt) for lim in limits)
 
-        self._otg = Ruckig(n, dt)
-        self._inp = InputParameter(n)
-        self._out = OutputParameter(n)
-        self._configure(self._inp)
         self._sync = Synchronization.Time if synchronized else Synchronization.No
-        self._inp.synchronization = self._sync
-
-        self._brake_otg = Ruckig(n, dt)
-        self._brake_inp = InputParameter(n)
-        self._brake_out = OutputParameter(n)
-        self._configure(self._brake_inp)
-        self._brake_inp.control_interface = ControlInterface.Velocity
+        self._otg, self._inp, self._out = self._generator(self._sync, velocity=False)
         # Each joint stops in its own shortest distance; synchronising would
         # stretch some stops and could carry them past a position limit.
-        self._brake_inp.synchronization = Synchronization.No
+        self._brake_otg, self._brake_inp, self._brake_out = self._generator(
+            Synchronization.No, velocity=True
+        )
         self._brake_inp.target_velocity = self._zeros
         self._brake_inp.target_acceleration = self._zeros
-
-        self._vel_otg = Ruckig(n, dt)
-        self._vel_inp = InputParameter(n)
-        self._vel_out = OutputParameter(n)
-        self._configure(self._vel_inp)
-        self._vel_inp.control_interface = ControlInterface.Velocity
-        self._vel_inp.synchronization = Synchronization.No
+        self._vel_otg, self._vel_inp, self._vel_out = self._generator(
+            Synchronization.No, velocity=True
+        )
         self._vel_inp.target_acceleration = self._zeros
 
         self._q: list[float] = []
@@ -207,10 +137,27 @@ class JointTrajectory:
         # Caller target (clamped) whose plan has finished: repeated, it means rest.
         self._reached: tuple[tuple[float, ...], ...] | None = None
 
-    def _configure(self, inp: InputParameter) -> None:
+    def _generator(
+        self, sync: Synchronization, *, velocity: bool
+    ) -> tuple[Ruckig, InputParameter, OutputParameter]:
+        """A ruckig generator at this stage's tick and limits, its input and its output."""
+        inp = InputParameter(self._n)
         inp.max_velocity = self._vmax
         inp.max_acceleration = self._amax
         inp.max_jerk = self._jmax
+        if velocity:
+            inp.control_interface = ControlInterface.Velocity
+        inp.synchronization = sync
+        return Ruckig(self._n, self._dt), inp, OutputParameter(self._n)
+
+    def _take(self, out: OutputParameter) -> None:
+        """Make a generator's new sample the current state."""
+        self._q = list(out.new_position)
+        self._v = list(out.new_velocity)
+        self._a = list(out.new_acceleration)
+
+    def _output(self, ok: bool, result: str, clamped: bool) -> TrajectoryStep:
+        return TrajectoryStep(tuple(self._q), tuple(self._v), tuple(self._a), ok, result, clamped)
 
     # --- state --------------------------------------------------------------
 
@@ -262,27 +209,17 @@ class JointTrajectory:
         qs, vs, accs = values[:n], values[n : 2 * n], values[2 * n :]
         adjusted = False
         for i in range(n):
-            lo, hi = self._lo[i], self._hi[i]
-            vmax, amax, jmax = self._vmax[i], self._amax[i], self._jmax[i]
-            qi = min(max(qs[i], lo), hi)
-            vi = min(max(vs[i], -vmax), vmax)
-            ai = min(max(accs[i], -amax), amax)
-            # Velocity reached if acceleration is ramped to zero right away.
-            v_peak = vi + ai * abs(ai) / (2.0 * jmax)
-            if abs(v_peak) > vmax:
-                ai = 0.0
+            qi, vi, ai = self._bounds[i].clamp_state(qs[i], vs[i], accs[i])
             if (qi, vi, ai) != (qs[i], vs[i], accs[i]):
                 adjusted = True
             qs[i], vs[i], accs[i] = qi, vi, ai
         self._q, self._v, self._a = qs, vs, accs
-        if not self._brake_stays_inside():
+        if any(self._single_brake_leaves(i) for i in range(n)):
             # Cut the joints whose stop would leave the box to a speed that can
             # still stop, with no acceleration (a re-initialisation, not a tick).
             for i in range(n):
                 if self._single_brake_leaves(i):
-                    room = self._hi[i] - self._q[i] if self._v[i] > 0 else self._q[i] - self._lo[i]
-                    cap = max_stoppable_speed(room, self._amax[i], self._jmax[i], 0.0)
-                    self._v[i] = math.copysign(min(abs(self._v[i]), cap), self._v[i])
+                    self._v[i] = self._bounds[i].cut_to_stop(self._q[i], self._v[i])
                     self._a[i] = 0.0
                     adjusted = True
         self._initialised = True
@@ -291,28 +228,7 @@ class JointTrajectory:
 
     def _single_brake_leaves(self, i: int) -> bool:
         """Would joint i's own shortest stop leave its limits?"""
-        q, v, a = self._q[i], self._v[i], self._a[i]
-        vmax, amax, jmax = self._vmax[i], self._amax[i], self._jmax[i]
-        one = InputParameter(1)
-        one.control_interface = ControlInterface.Velocity
-        one.current_position, one.current_velocity, one.current_acceleration = [q], [v], [a]
-        one.target_velocity, one.target_acceleration = [0.0], [0.0]
-        one.max_velocity, one.max_acceleration, one.max_jerk = [vmax], [amax], [jmax]
-        trajectory = Trajectory(1)
-        try:
-            result = Ruckig(1).calculate(one, trajectory)
-        except RuckigError:
-            return True
-        if result not in _OK_RESULTS:
-            return True
-        extremum = trajectory.position_extrema[0]
-        return bool(
-            extremum.min < self._lo[i] - POSITION_TOLERANCE
-            or extremum.max > self._hi[i] + POSITION_TOLERANCE
-        )
-
-    def _brake_stays_inside(self) -> bool:
-        return not any(self._single_brake_leaves(i) for i in range(self._n))
+        return self._bounds[i].brake_leaves(self._q[i], self._v[i], self._a[i])
 
     # --- ticks ----------------------------------------------------------------
 
@@ -344,10 +260,44 @@ class JointTrajectory:
             self._reached = None
             return self._brake(ok=False, result=REJECTED_TARGET, clamped=False)
 
-        clamped = False
         if target_v is not None or target_a is not None:
             tv, ta = list(tv), list(ta)
-        for i in range(n):
+        clamped = self._clamp_targets(tq, tv, ta)
+
+        key = (tuple(tq), tuple(tv), tuple(ta))
+        moving = any(tv) or any(ta)
+        if self._reached == key and moving:
+            # Reached already: coasting on at the target velocity is what a
+            # stale command must never do. Come back to the target and rest.
+            tv = ta = self._zeros
+            moving = False
+
+        result, name = self._plan_with_fallbacks(tq, tv, ta, moving=moving)
+        if result is None:
+            self._reached = None
+            return self._brake(ok=True, result=POSITION_LIMIT_BRAKE, clamped=clamped)
+        if isinstance(result, str):
+            self._reached = None
+            return self._brake(ok=False, result=result, clamped=clamped)
+
+        out = self._out
+        self._brake_otg.reset()  # its last plan is no longer where we are
+        self._vel_otg.reset()
+        self._take(out)
+        if result == Result.Finished:
+            self._reached = key
+        elif self._reached != key:
+            self._reached = None
+        return self._output(True, name or result.name, clamped)
+
+    def _clamp_targets(self, tq: list[float], tv: list[float], ta: list[float]) -> bool:
+        """Clamp the targets in place into what the limits can hold; True if any was cut.
+
+        ``tv`` and ``ta`` are only written where a joint has target motion, so
+        the shared zero vector may be passed for either.
+        """
+        clamped = False
+        for i in range(self._n):
             lo, hi = self._lo[i], self._hi[i]
             if tq[i] < lo or tq[i] > hi:
                 tq[i] = lo if tq[i] < lo else hi
@@ -359,19 +309,20 @@ class JointTrajectory:
                     tv[i] = 0.0
                 if abs(ta[i]) < _FLUSH:
                     ta[i] = 0.0
-                vi, ai = self._shape_target_motion(i, tq[i], tv[i], ta[i])
+                vi, ai = self._bounds[i].shape_target_motion(tq[i], tv[i], ta[i])
                 if (vi, ai) != (tv[i], ta[i]):
                     tv[i], ta[i] = vi, ai
                     clamped = True
+        return clamped
 
-        key = (tuple(tq), tuple(tv), tuple(ta))
-        moving = any(tv) or any(ta)
-        if self._reached == key and moving:
-            # Reached already: coasting on at the target velocity is what a
-            # stale command must never do. Come back to the target and rest.
-            tv = ta = self._zeros
-            moving = False
+    def _plan_with_fallbacks(
+        self, tq: list[float], tv: list[float], ta: list[float], *, moving: bool
+    ) -> tuple[Result | str | None, str | None]:
+        """Plan towards the target; if refused, to rest at it; then joints one by one.
 
+        Returns :meth:`_plan`'s result and the name of the fallback taken (None
+        for the plan asked for).
+        """
         result = self._plan(tq, tv, ta)
         name: str | None = None
         if not isinstance(result, Result) and moving:
@@ -384,96 +335,7 @@ class JointTrajectory:
             result = self._plan(tq, self._zeros, self._zeros)
             self._inp.synchronization = self._sync
             name = UNSYNCHRONIZED
-        if result is None:
-            self._reached = None
-            return self._brake(ok=True, result=POSITION_LIMIT_BRAKE, clamped=clamped)
-        if isinstance(result, str):
-            self._reached = None
-            return self._brake(ok=False, result=result, clamped=clamped)
-
-        out = self._out
-        self._brake_otg.reset()  # its last plan is no longer where we are
-        self._vel_otg.reset()
-        self._q, self._v, self._a = (
-            list(out.new_position),
-            list(out.new_velocity),
-            list(out.new_acceleration),
-        )
-        if result == Result.Finished:
-            self._reached = key
-        elif self._reached != key:
-            self._reached = None
-        return TrajectoryStep(
-            tuple(self._q),
-            tuple(self._v),
-            tuple(self._a),
-            True,
-            name or result.name,
-            clamped,
-        )
-
-    def _shape_target_motion(self, i: int, q: float, v: float, a: float) -> tuple[float, float]:
-        """Cut joint i's target velocity/acceleration to a state the limits can hold.
-
-        A plan shorter than a tick is sampled past its end, where ruckig
-        extrapolates the target state at constant acceleration; the target is
-        therefore cut so that even one tick of that extrapolation ends in a
-        state that respects the velocity limit and can still stop inside the
-        position limits.
-        """
-        vmax, amax, jmax = self._vmax[i], self._amax[i], self._jmax[i]
-        far = self._far[i]
-        if (
-            abs(v) <= self._v_easy[i]
-            and abs(a) <= amax
-            and self._hi[i] - q > far
-            and q - self._lo[i] > far
-        ):
-            return v, a  # the common case: nothing below can cut anything
-        dt = self._dt
-        v = min(max(v, -vmax), vmax)
-        if a != 0.0:
-            a = min(max(a, -amax), amax)
-            # Velocity headroom in the direction a pushes; after up to dt of
-            # constant a, ramping a to zero must stay within v_max:
-            # |a|·dt + a²/(2j) <= headroom.
-            along = v if a > 0.0 else -v
-            headroom = vmax - along
-            a_cap = jmax * (-dt + math.sqrt(dt * dt + 2.0 * max(headroom, 0.0) / jmax))
-            # And the state must be reachable: ramping a up from zero started
-            # from v ∓ a²/(2j), which must have been within v_max too.
-            a_cap = min(a_cap, math.sqrt(2.0 * jmax * max(vmax + along, 0.0)))
-            if abs(a) > a_cap:
-                a = math.copysign(a_cap, a)
-            if self._hi[i] - q > far and q - self._lo[i] > far:
-                return v, a
-            if not self._target_stoppable(i, q, v, a):
-                a = 0.0  # only tracking smoothness is lost; the velocity check follows
-        if v != 0.0:
-            room = self._hi[i] - q if v > 0.0 else q - self._lo[i]
-            if abs(v) * dt + stopping_distance(v, amax, jmax) > room:
-                cap = max_stoppable_speed(room, amax, jmax, dt)
-                if abs(v) > cap:
-                    v = math.copysign(cap, v)
-        return v, a
-
-    def _target_stoppable(self, i: int, q: float, v: float, a: float) -> bool:
-        """Conservative: can (q, v, a), extrapolated for up to dt, still stop inside?"""
-        dt = self._dt
-        amax, jmax = self._amax[i], self._jmax[i]
-        for direction, room in ((1.0, self._hi[i] - q), (-1.0, q - self._lo[i])):
-            u = direction * v  # outward velocity
-            b = direction * a  # outward acceleration
-            if u <= 0.0 and b <= 0.0:
-                continue
-            drift = max(u, 0.0) * dt + max(b, 0.0) * dt * dt / 2.0
-            u_after = max(u, 0.0) + max(b, 0.0) * dt
-            # Ramp a to zero (≤ |a|/j s at ≤ v_peak), then the a = 0 stop.
-            v_peak = u_after + max(b, 0.0) ** 2 / (2.0 * jmax)
-            brake = v_peak * abs(a) / jmax + stopping_distance(v_peak, amax, jmax)
-            if drift + brake > room:
-                return False
-        return True
+        return result, name
 
     def _plan(self, tq: list[float], tv: list[float], ta: list[float]) -> Result | str | None:
         """One ruckig tick from the current state.
@@ -497,15 +359,12 @@ class JointTrajectory:
             result = self._otg.update(inp, self._out)
         except RuckigError as exc:
             self._otg.reset()
-            return _error_name(exc)
-        if result not in _OK_RESULTS:
+            return ruckig_error_name(exc)
+        if result not in OK_RESULTS:
             self._otg.reset()
             return str(result.name)
         for i, extremum in enumerate(self._out.trajectory.position_extrema):
-            if (
-                extremum.min < self._lo[i] - POSITION_TOLERANCE
-                or extremum.max > self._hi[i] + POSITION_TOLERANCE
-            ):
+            if self._bounds[i].leaves(extremum):
                 self._otg.reset()
                 return None
         return result
@@ -531,21 +390,14 @@ class JointTrajectory:
         if not all(map(math.isfinite, tv)):
             return self._brake(ok=False, result=REJECTED_TARGET, clamped=False)
         clamped = False
-        dt = self._dt
         near: list[int] = []
         for i in range(n):
             vmax = self._vmax[i]
             v = min(max(tv[i], -vmax), vmax)
-            q = self._q[i]
-            if self._hi[i] - q <= self._far[i] or q - self._lo[i] <= self._far[i]:
+            if self._bounds[i].near(self._q[i]):
                 near.append(i)
                 if v != 0.0:
-                    room = self._hi[i] - q if v > 0.0 else q - self._lo[i]
-                    amax, jmax = self._amax[i], self._jmax[i]
-                    if abs(v) * dt + stopping_distance(v, amax, jmax) > room:
-                        cap = max_stoppable_speed(room, amax, jmax, dt)
-                        if abs(v) > cap:
-                            v = math.copysign(cap, v)
+                    v = self._bounds[i].cap_speed(self._q[i], v)
             if abs(v) < _FLUSH:
                 v = 0.0
             if v != tv[i]:
@@ -559,25 +411,21 @@ class JointTrajectory:
         try:
             res = self._vel_otg.update(inp, self._vel_out)
         except RuckigError as exc:
-            res = _error_name(exc)
-        if isinstance(res, str) or res not in _OK_RESULTS:
+            res = ruckig_error_name(exc)
+        if isinstance(res, str) or res not in OK_RESULTS:
             self._vel_otg.reset()
             name = res if isinstance(res, str) else str(res.name)
             return self._brake(ok=False, result=name, clamped=clamped)
         out = self._vel_out
         previous = self._q, self._v, self._a
-        self._q = list(out.new_position)
-        self._v = list(out.new_velocity)
-        self._a = list(out.new_acceleration)
+        self._take(out)
         if any(self._single_brake_leaves(i) for i in near):
             self._q, self._v, self._a = previous
             self._vel_otg.reset()
             return self._brake(ok=True, result=POSITION_LIMIT_BRAKE, clamped=clamped)
         self._otg.reset()  # the position tracker's last plan is no longer where we are
         self._brake_otg.reset()
-        return TrajectoryStep(
-            tuple(self._q), tuple(self._v), tuple(self._a), True, res.name, clamped
-        )
+        return self._output(True, res.name, clamped)
 
     def step_stop(self) -> TrajectoryStep:
         """One tick of a planned, jerk-limited stop (ruckig's velocity interface)."""
@@ -616,38 +464,22 @@ class JointTrajectory:
         try:
             res = self._brake_otg.update(inp, self._brake_out)
         except RuckigError as exc:
-            res = _error_name(exc)
-        if isinstance(res, str) or res not in _OK_RESULTS:
+            res = ruckig_error_name(exc)
+        if isinstance(res, str) or res not in OK_RESULTS:
             self._brake_otg.reset()
             # Only a state the brake cannot handle lands here; holding it
             # unchanged keeps every limit (zero jerk) until the next tick.
             name = res if isinstance(res, str) else str(res.name)
-            return TrajectoryStep(
-                tuple(self._q), tuple(self._v), tuple(self._a), False, f"{HOLD}:{name}", clamped
-            )
+            return self._output(False, f"{HOLD}:{name}", clamped)
         out = self._brake_out
-        self._q = list(out.new_position)
-        self._v = list(out.new_velocity)
-        self._a = list(out.new_acceleration)
+        self._take(out)
         if result is None:
             result = STOPPED if res == Result.Finished else STOPPING
         if res == Result.Finished:
             # At rest exactly: no residue for the next plan to start from.
             self._v = list(self._zeros)
             self._a = list(self._zeros)
-        return TrajectoryStep(tuple(self._q), tuple(self._v), tuple(self._a), ok, result, clamped)
-
-
-def _error_name(exc: RuckigError) -> str:
-    """Name a raised ruckig error like the Result its non-throwing build returns."""
-    text = str(exc)
-    if "error in step 1" in text:
-        return str(Result.ErrorExecutionTimeCalculation.name)
-    if "error in step 2" in text:
-        return str(Result.ErrorSynchronizationCalculation.name)
-    if "valid number" in text or "exceeds" in text or "should be" in text:
-        return str(Result.ErrorInvalidInput.name)
-    return str(Result.Error.name)
+        return self._output(ok, result, clamped)
 
 
 __all__ = [
