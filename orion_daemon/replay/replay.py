@@ -241,6 +241,33 @@ async def _follow(
             return
 
 
+class _Collector:
+    """The daemon's sent frames, stamped with the log's clock and channels, until stopped."""
+
+    def __init__(
+        self, clock: VirtualClock, log: ReplayLog, origin: int, skip_ids: set[int]
+    ) -> None:
+        self.produced: list[LogFrame] = []
+        self.collecting = True
+        self._clock = clock
+        self._log = log
+        self._origin = origin
+        self._skip_ids = skip_ids
+
+    def __call__(self, bus: str, frame: RawFrame) -> None:
+        if not self.collecting:
+            return
+        if frame.frame_id in self._skip_ids:
+            return
+        origin = self._origin
+        t_rel = self._clock.now()
+        us = origin + round(t_rel * US)
+        out = dataclasses.replace(
+            frame, t=origin / US + t_rel, channel=self._log.channel_of[bus], is_rx=False
+        )
+        self.produced.append(LogFrame(us, bus, out, True))
+
+
 async def replay_async(
     cfg: Config,
     log: ReplayLog,
@@ -264,21 +291,7 @@ async def replay_async(
     clock = VirtualClock()
     quiet = daemon_log if daemon_log is not None else structlog.get_logger("orion.replay")
     daemon = Daemon(cfg, clock, buses=buses, log=quiet)
-    produced: list[LogFrame] = []
-    collecting = True
-
-    def collect(bus: str, frame: RawFrame) -> None:
-        if not collecting:
-            return
-        if frame.frame_id in status_ids and not with_status:
-            return
-        t_rel = clock.now()
-        us = origin + round(t_rel * US)
-        out = dataclasses.replace(
-            frame, t=origin / US + t_rel, channel=log.channel_of[bus], is_rx=False
-        )
-        produced.append(LogFrame(us, bus, out, True))
-
+    collect = _Collector(clock, log, origin, skip_ids=set() if with_status else status_ids)
     port = BusPort(buses, collect, log=quiet)
     # Frames before the origin never reached the daemon being replayed.
     inputs = [(snap(f.us - origin, f.frame.frame_id), f) for f in log.inputs() if f.us >= origin]
@@ -303,9 +316,9 @@ async def replay_async(
         await clock.run_until(t_end)
         snapshot = daemon.snapshot()
         port.pump()
-        collecting = False
+        collect.collecting = False
     finally:
-        collecting = False
+        collect.collecting = False
         stop.set()
         for h in helpers:
             h.cancel()
@@ -318,7 +331,7 @@ async def replay_async(
                 h.result()
     return ReplayResult(
         origin_us=origin,
-        produced=tuple(produced),
+        produced=tuple(collect.produced),
         inputs=len(inputs),
         mode_events=tuple(events),
         log_seconds=(log.last_us - origin) / US,
