@@ -25,7 +25,7 @@ from __future__ import annotations
 import errno
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,6 +35,7 @@ import numpy as np
 from orion_daemon.core.modes import Mode, Status
 from orion_daemon.core.records import CommandAux, CommandHalf
 from tests.harness import Harness, load_test_config
+from tools.drift import VehicleDrift
 
 Q_STEP = 0.0002  # joint resolution on the wire
 Q0 = (0.0, 0.6, -0.8, 0.0, 0.9, 0.0)
@@ -47,15 +48,8 @@ def master_motion(t: float) -> tuple[float, ...]:
     return tuple(q + a * math.sin(w * t + i) for i, (q, a) in enumerate(zip(Q0, amp, strict=True)))
 
 
-def vehicle_motion(t: float) -> tuple[float, ...]:
-    return (
-        0.05 * math.sin(0.8 * t),
-        0.03 * math.cos(0.8 * t) - 0.03,
-        0.02 * math.sin(0.5 * t),
-        math.radians(1.0) * math.sin(0.3 * t),
-        math.radians(0.5) * math.sin(0.25 * t),
-        math.radians(1.5) * math.sin(0.2 * t),
-    )
+#: A small 6-DOF drift (5 × 3 cm ellipse, 2 cm heave): navigation for the compensated faults.
+vehicle_motion = VehicleDrift((0.05, 0.03), 0.8, 0.02, 0.5, (1.0, 0.5, 1.5))
 
 
 class LinkFault:
@@ -395,11 +389,13 @@ async def missing_frame(prefix: str, role: str = "master_a") -> tuple[Figures, R
         ), rig
 
 
-async def deadman_bypass(prefix: str) -> tuple[Figures, Rig]:
-    """Deadman released for 3 s while the master moves (bypass), then pressed again."""
+async def _deadman(
+    prefix: str, fault: str, start: Callable[[Harness], Awaitable[Rig]]
+) -> tuple[Figures, Rig]:
+    """Deadman released for 3 s in the mode ``start`` brings the daemon to, then pressed again."""
     cfg = load_test_config()
     async with Harness(cfg, prefix) as h:
-        rig = await start_bypass(h)
+        rig = await start(h)
         rig.deadman = False
         onset = len(rig.ticks)  # released in the next tick's MASTER_AUX
         await rig.step(300)
@@ -407,7 +403,7 @@ async def deadman_bypass(prefix: str) -> tuple[Figures, Rig]:
         recovery = len(rig.ticks) - 1
         await rig.step(400)
         return rig.figures(
-            "deadman_bypass",
+            fault,
             onset,
             _stale(Status.DEADMAN_RELEASED),
             _holding,
@@ -415,28 +411,16 @@ async def deadman_bypass(prefix: str) -> tuple[Figures, Rig]:
             cfg.can.master.timeout_s,
             mode_after=h.daemon.mode.name.lower(),
         ), rig
+
+
+async def deadman_bypass(prefix: str) -> tuple[Figures, Rig]:
+    """Deadman released for 3 s while the master moves (bypass), then pressed again."""
+    return await _deadman(prefix, "deadman_bypass", start_bypass)
 
 
 async def deadman_compensated(prefix: str) -> tuple[Figures, Rig]:
     """Deadman released for 3 s while compensating, then pressed again."""
-    cfg = load_test_config()
-    async with Harness(cfg, prefix) as h:
-        rig = await start_compensated(h)
-        rig.deadman = False
-        onset = len(rig.ticks)
-        await rig.step(300)
-        rig.deadman = True
-        recovery = len(rig.ticks) - 1
-        await rig.step(400)
-        return rig.figures(
-            "deadman_compensated",
-            onset,
-            _stale(Status.DEADMAN_RELEASED),
-            _holding,
-            recovery,
-            cfg.can.master.timeout_s,
-            mode_after=h.daemon.mode.name.lower(),
-        ), rig
+    return await _deadman(prefix, "deadman_compensated", start_compensated)
 
 
 async def link_down(prefix: str, compensated: bool) -> tuple[Figures, Rig, list[str]]:

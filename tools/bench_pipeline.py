@@ -30,7 +30,6 @@ import argparse
 import dataclasses
 import gc
 import json
-import math
 import statistics
 import sys
 import time
@@ -51,20 +50,13 @@ from orion_daemon.core.records import MasterArmHalf, NavKind, NavSample
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.controller import Controller
 from orion_daemon.motion.kinematics import _solve_vec, arm_kinematics
+from tools.drift import BENCH_DRIFT
 
 Q_MASTER = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)
 NAV_EVERY = 10
 
 
-def vehicle(t: float) -> tuple[float, ...]:
-    return (
-        0.2 * math.sin(0.25 * t),
-        0.2 * math.cos(0.25 * t) - 0.2,
-        0.05 * math.sin(0.2 * t),
-        math.radians(1.5) * math.sin(0.3 * t),
-        math.radians(0.5) * math.sin(0.25 * t),
-        math.radians(2.0) * math.sin(0.2 * t),
-    )
+vehicle = BENCH_DRIFT
 
 
 def nav_samples(t: float) -> list[NavSample]:

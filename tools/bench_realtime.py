@@ -68,6 +68,8 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from tools.drift import BENCH_DRIFT
+
 # One datagram per CAN frame: arbitration ID, DLC, 8 data bytes.
 WIRE = struct.Struct("<IB8s")
 INTERFACE = "orionudp"
@@ -146,16 +148,8 @@ def daemon_child(argv: list[str]) -> int:
 
 
 # --------------------------------------------------------------------- feeder
-def vehicle(t: float) -> tuple[float, ...]:
-    """A 6-DOF drift: the IK target moves every compensation cycle."""
-    return (
-        0.2 * math.sin(0.25 * t),
-        0.2 * math.cos(0.25 * t) - 0.2,
-        0.05 * math.sin(0.2 * t),
-        math.radians(1.5) * math.sin(0.3 * t),
-        math.radians(0.5) * math.sin(0.25 * t),
-        math.radians(2.0) * math.sin(0.2 * t),
-    )
+#: A 6-DOF drift: the IK target moves every compensation cycle.
+vehicle = BENCH_DRIFT
 
 
 def vehicle_velocity(t: float) -> tuple[float, float, float]:

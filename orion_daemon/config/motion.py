@@ -19,8 +19,33 @@ def _check_nonneg(key: str, value: float, unit: str) -> None:
         raise Invalid(key, value, f"a value >= 0 {unit}")
 
 
+class _Prediction:
+    """What both predictors' parameters share: the fix rules and the lookahead.
+
+    A base without fields of its own (the dataclasses below declare them, with
+    their own defaults), so the rules are written once for both.
+    """
+
+    __slots__ = ()
+    latency_s: float
+    horizon_s: float
+    max_gap_s: float
+    max_extrapolation_s: float
+    min_fixes: int
+
+    def _check_fixes(self) -> None:
+        check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
+        check_positive("max_extrapolation_s", self.max_extrapolation_s, "a time > 0 s")
+        if self.min_fixes < 1:
+            raise Invalid("min_fixes", self.min_fixes, "an integer >= 1")
+
+    @property
+    def lookahead_s(self) -> float:
+        return self.latency_s + self.horizon_s
+
+
 @dataclass(frozen=True, slots=True)
-class PaperParams:
+class PaperParams(_Prediction):
     """Parameters of equation 1 of the seed paper.
 
     ``mu``/``lam`` defaults are the single best pair of a grid search over the
@@ -45,18 +70,11 @@ class PaperParams:
         _check_nonneg("latency_s", self.latency_s, "s")
         if not 0.0 < self.accel_alpha <= 1.0:
             raise Invalid("accel_alpha", self.accel_alpha, "a value in (0, 1]")
-        check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
-        check_positive("max_extrapolation_s", self.max_extrapolation_s, "a time > 0 s")
-        if self.min_fixes < 1:
-            raise Invalid("min_fixes", self.min_fixes, "an integer >= 1")
-
-    @property
-    def lookahead_s(self) -> float:
-        return self.latency_s + self.horizon_s
+        self._check_fixes()
 
 
 @dataclass(frozen=True, slots=True)
-class KalmanParams:
+class KalmanParams(_Prediction):
     """Parameters of :class:`KalmanPredictor`; every field has a tuned default.
 
     Units are per axis kind: translational fields in m, rotational in rad.
@@ -161,8 +179,6 @@ class KalmanParams:
             raise Invalid("noise_range", self.noise_range, "a factor >= 1")
         if self.max_consecutive_outliers < 1:
             raise Invalid("max_consecutive_outliers", self.max_consecutive_outliers, "an int >= 1")
-        check_positive("max_gap_s", self.max_gap_s, "a gap > 0 s")
-        check_positive("max_extrapolation_s", self.max_extrapolation_s, "a time > 0 s")
         for key in (
             "init_sigma_velocity",
             "init_sigma_accel",
@@ -170,12 +186,7 @@ class KalmanParams:
             "init_sigma_omega2",
         ):
             check_positive(key, getattr(self, key), "a σ > 0")
-        if self.min_fixes < 1:
-            raise Invalid("min_fixes", self.min_fixes, "an integer >= 1")
-
-    @property
-    def lookahead_s(self) -> float:
-        return self.latency_s + self.horizon_s
+        self._check_fixes()
 
 
 @dataclass(frozen=True, slots=True)

@@ -235,17 +235,8 @@ def _walk(
     return min(s + linear, cap)
 
 
-def _direction(
-    kin: ArmKinematics,
-    q0: FloatArray,
-    armMvehicle: pin.SE3,
-    k: int,
-    sign: int,
-    params: MarginParams,
-    lo: FloatArray,
-    hi: FloatArray,
-) -> float:
-    walk = _walk(kin, q0, armMvehicle, k, sign, params, lo, hi)
+def _finish(walk: Generator[None, None, float]) -> float:
+    """Run one margin walk to its end at once (no step budget); its margin."""
     while True:
         try:
             next(walk)
@@ -310,8 +301,8 @@ def axis_margin(
     armMvehicle = vehicleMarm.inverse()
     lo, hi = kin.lower, kin.upper
     return (
-        _direction(kin, q0, armMvehicle, axis, 1, params, lo, hi),
-        _direction(kin, q0, armMvehicle, axis, -1, params, lo, hi),
+        _finish(_walk(kin, q0, armMvehicle, axis, 1, params, lo, hi)),
+        _finish(_walk(kin, q0, armMvehicle, axis, -1, params, lo, hi)),
     )
 
 
@@ -325,6 +316,6 @@ def workspace_margin(
     q0 = np.asarray(q, dtype=np.float64)
     armMvehicle = vehicleMarm.inverse()
     lo, hi = kin.lower, kin.upper
-    plus = tuple(_direction(kin, q0, armMvehicle, k, 1, params, lo, hi) for k in range(6))
-    minus = tuple(_direction(kin, q0, armMvehicle, k, -1, params, lo, hi) for k in range(6))
+    plus = tuple(_finish(_walk(kin, q0, armMvehicle, k, 1, params, lo, hi)) for k in range(6))
+    minus = tuple(_finish(_walk(kin, q0, armMvehicle, k, -1, params, lo, hi)) for k in range(6))
     return Margin(plus, minus)

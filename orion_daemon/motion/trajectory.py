@@ -337,6 +337,29 @@ class JointTrajectory:
             name = UNSYNCHRONIZED
         return result, name
 
+    def _update_from_here(
+        self, otg: Ruckig, inp: InputParameter, out: OutputParameter
+    ) -> Result | str:
+        """One ruckig update from the current state: its result, or the error's name.
+
+        ruckig skips re-planning when the input equals its last one and just
+        samples on; after a refused or failed call that trajectory is not the
+        one we follow (a throwing calculate may even have half-written it), so
+        every such call forgets its input and the next one plans afresh.
+        """
+        inp.current_position = self._q
+        inp.current_velocity = self._v
+        inp.current_acceleration = self._a
+        try:
+            result = otg.update(inp, out)
+        except RuckigError as exc:
+            otg.reset()
+            return ruckig_error_name(exc)
+        if result not in OK_RESULTS:
+            otg.reset()
+            return str(result.name)
+        return result
+
     def _plan(self, tq: list[float], tv: list[float], ta: list[float]) -> Result | str | None:
         """One ruckig tick from the current state.
 
@@ -345,24 +368,12 @@ class JointTrajectory:
         error name.
         """
         inp = self._inp
-        inp.current_position = self._q
-        inp.current_velocity = self._v
-        inp.current_acceleration = self._a
         inp.target_position = tq
         inp.target_velocity = tv
         inp.target_acceleration = ta
-        # ruckig skips re-planning when the input equals its last one and just
-        # samples on; after a refused or failed call that trajectory is not the
-        # one we follow (a throwing calculate may even have half-written it), so
-        # every such call forgets its input and the next one plans afresh.
-        try:
-            result = self._otg.update(inp, self._out)
-        except RuckigError as exc:
-            self._otg.reset()
-            return ruckig_error_name(exc)
-        if result not in OK_RESULTS:
-            self._otg.reset()
-            return str(result.name)
+        result = self._update_from_here(self._otg, inp, self._out)
+        if isinstance(result, str):
+            return result
         for i, extremum in enumerate(self._out.trajectory.position_extrema):
             if self._bounds[i].leaves(extremum):
                 self._otg.reset()
@@ -403,19 +414,10 @@ class JointTrajectory:
             if v != tv[i]:
                 clamped = True
             tv[i] = v
-        inp = self._vel_inp
-        inp.current_position = self._q
-        inp.current_velocity = self._v
-        inp.current_acceleration = self._a
-        inp.target_velocity = tv
-        try:
-            res = self._vel_otg.update(inp, self._vel_out)
-        except RuckigError as exc:
-            res = ruckig_error_name(exc)
-        if isinstance(res, str) or res not in OK_RESULTS:
-            self._vel_otg.reset()
-            name = res if isinstance(res, str) else str(res.name)
-            return self._brake(ok=False, result=name, clamped=clamped)
+        self._vel_inp.target_velocity = tv
+        res = self._update_from_here(self._vel_otg, self._vel_inp, self._vel_out)
+        if isinstance(res, str):
+            return self._brake(ok=False, result=res, clamped=clamped)
         out = self._vel_out
         previous = self._q, self._v, self._a
         self._take(out)
@@ -457,20 +459,11 @@ class JointTrajectory:
     def _brake(self, *, ok: bool, result: str | None, clamped: bool) -> TrajectoryStep:
         self._otg.reset()  # this tick's output is not the tracker's
         self._vel_otg.reset()
-        inp = self._brake_inp
-        inp.current_position = self._q
-        inp.current_velocity = self._v
-        inp.current_acceleration = self._a
-        try:
-            res = self._brake_otg.update(inp, self._brake_out)
-        except RuckigError as exc:
-            res = ruckig_error_name(exc)
-        if isinstance(res, str) or res not in OK_RESULTS:
-            self._brake_otg.reset()
+        res = self._update_from_here(self._brake_otg, self._brake_inp, self._brake_out)
+        if isinstance(res, str):
             # Only a state the brake cannot handle lands here; holding it
             # unchanged keeps every limit (zero jerk) until the next tick.
-            name = res if isinstance(res, str) else str(res.name)
-            return self._output(False, f"{HOLD}:{name}", clamped)
+            return self._output(False, f"{HOLD}:{res}", clamped)
         out = self._brake_out
         self._take(out)
         if result is None:
