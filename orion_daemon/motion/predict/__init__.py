@@ -22,7 +22,8 @@ circle(0.2, 0.1), 5.0, 1.0, 0.003, seed=1)``).
 
 Modules: :mod:`~orion_daemon.motion.predict.base` (the shared types and input
 screening), :mod:`~orion_daemon.motion.predict.paper`,
-:mod:`~orion_daemon.motion.predict.kalman`, :mod:`~orion_daemon.motion.predict.scorer`.
+:mod:`~orion_daemon.motion.predict.kalman` (its axis models in
+:mod:`~orion_daemon.motion.predict.kalman_axes`), :mod:`~orion_daemon.motion.predict.scorer`.
 
 Conventions
 -----------

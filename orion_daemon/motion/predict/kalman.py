@@ -4,7 +4,6 @@ predictor; see :class:`KalmanPredictor`)."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import pinocchio as pin
 
@@ -18,242 +17,17 @@ from orion_daemon.motion.predict.base import (
     _unwrap_near,
     _usable,
 )
+from orion_daemon.motion.predict.kalman_axes import (
+    AxisFilter,
+    CAAxis,
+    HarmonicAxis,
+    correct,
+    innovation,
+)
 
 #: Fixes an axis takes before its innovations estimate the fix noise (its
 #: start-up transient is not noise).
 NOISE_MATCH_AFTER = 4
-
-
-def _series_cs(x: float) -> tuple[float, float, float, float]:
-    """``cos√x``, ``sin√x/√x`` and their derivatives in ``x``, valid for any sign of ``x``."""
-    if abs(x) < 1e-2:  # series: the closed forms below lose precision near x = 0
-        c = 1.0 - x / 2.0 + x * x / 24.0 - x * x * x / 720.0
-        s = 1.0 - x / 6.0 + x * x / 120.0 - x * x * x / 5040.0
-        dc = -0.5 + x / 12.0 - x * x / 240.0
-        ds = -1.0 / 6.0 + x / 60.0 - x * x / 1680.0
-        return c, s, dc, ds
-    if x > 0.0:
-        r = math.sqrt(x)
-        c = math.cos(r)
-        s = math.sin(r) / r
-    else:
-        r = math.sqrt(-x)
-        c = math.cosh(r)
-        s = math.sinh(r) / r
-    return c, s, -0.5 * s, (c - s) / (2.0 * x)
-
-
-class _AxisFilter:
-    """One axis: state vector, full covariance, its own filter time and fix count."""
-
-    __slots__ = ("P", "n", "nis", "qscale", "rejects", "t", "x")
-
-    def __init__(self, dim: int) -> None:
-        self.n = 0  # accepted position fixes since (re)start; 0 = uninitialised
-        self.t = -math.inf
-        self.x = [0.0] * dim
-        self.P = [[0.0] * dim for _ in range(dim)]
-        self.rejects = 0
-        self.nis = 1.0  # running mean of the normalised innovation squared
-        self.qscale = 1.0  # process-noise inflation it drives
-
-    def adapt(self, nis: float, alpha: float, limit: float) -> None:
-        """Inflate the process noise while innovations stay larger than the model expects."""
-        self.nis += alpha * (nis - self.nis)
-        self.qscale = min(max(self.nis, 1.0), limit)
-
-    def propagated(self, dt: float) -> tuple[list[float], list[list[float]]]:
-        """State and covariance ``dt`` after the filter time (not stored)."""
-        raise NotImplementedError
-
-    def extrapolate(self, h: float) -> tuple[float, float, float]:
-        """Position, rate and acceleration ``h`` seconds after the filter time."""
-        raise NotImplementedError
-
-    def start(self, t: float, z: float, prior: Sequence[float]) -> None:
-        """(Re)start at a position fix ``z``; ``prior`` holds the diagonal covariance."""
-        raise NotImplementedError
-
-    def shift(self, z: float, var_z: float) -> None:
-        """Move the position estimate to ``z`` keeping the motion (after a jump)."""
-        raise NotImplementedError
-
-    def commit(self, t: float, x: list[float], P: list[list[float]], fix: bool) -> None:
-        self.t = t
-        self.x = x
-        self.P = P
-        if fix:
-            # Only an accepted position fix ends a run of refused ones: a DVL
-            # update in between says nothing about whether the position jumped.
-            self.rejects = 0
-            self.n += 1
-
-
-def _innovation(
-    x: list[float], P: list[list[float]], row: int, z: float, var_z: float
-) -> tuple[float, float]:
-    """Innovation and its variance for a measurement of state ``row`` (0 = p, 1 = v)."""
-    return z - x[row], P[row][row] + var_z
-
-
-def _correct(
-    x: list[float], P: list[list[float]], row: int, y: float, s: float
-) -> tuple[list[float], list[list[float]]]:
-    """Kalman update with a scalar measurement of state ``row``: H = e_row."""
-    c = P[row]  # = (P·Hᵀ)ᵀ, P symmetric
-    k = [ci / s for ci in c]
-    x2 = [xi + ki * y for xi, ki in zip(x, k, strict=True)]
-    P2 = [
-        [pij - ki * cj for pij, cj in zip(Pi, c, strict=True)] for Pi, ki in zip(P, k, strict=True)
-    ]
-    return x2, P2
-
-
-class _CAAxis(_AxisFilter):
-    """White-jerk constant-acceleration model, state (p, v, a)."""
-
-    __slots__ = ("q", "tau")
-
-    def __init__(self, q: float, tau: float) -> None:
-        super().__init__(3)
-        self.q = q
-        self.tau = tau
-
-    def propagated(self, dt: float) -> tuple[list[float], list[list[float]]]:
-        p, v, a = self.x
-        h = 0.5 * dt * dt
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self.P
-        # F·P·Fᵀ + Q with F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]], white-jerk Q
-        r00 = p00 + dt * p01 + h * p02
-        r01 = p01 + dt * p11 + h * p12
-        r02 = p02 + dt * p12 + h * p22
-        r11 = p11 + dt * p12
-        r12 = p12 + dt * p22
-        q = self.q * self.qscale
-        d2 = dt * dt
-        d3 = d2 * dt
-        n00 = r00 + dt * r01 + h * r02 + q * d3 * d2 / 20.0
-        n01 = r01 + dt * r02 + q * d2 * d2 / 8.0
-        n02 = r02 + q * d3 / 6.0
-        n11 = r11 + dt * r12 + q * d3 / 3.0
-        n12 = r12 + q * d2 / 2.0
-        n22 = p22 + q * dt
-        return [p + dt * v + h * a, v + dt * a, a], [
-            [n00, n01, n02],
-            [n01, n11, n12],
-            [n02, n12, n22],
-        ]
-
-    def extrapolate(self, h: float) -> tuple[float, float, float]:
-        p, v, a = self.x
-        tau = self.tau
-        e = math.exp(-h / tau)
-        return p + v * h + a * tau * (tau * (e - 1.0) + h), v + a * tau * (1.0 - e), a * e
-
-    def start(self, t: float, z: float, prior: Sequence[float]) -> None:
-        self.t = t
-        self.x = [z, 0.0, 0.0]
-        self.P = [[prior[i] if i == j else 0.0 for j in range(3)] for i in range(3)]
-        self.n = 1
-        self.rejects = 0
-
-    def shift(self, z: float, var_z: float) -> None:
-        self.x[0] = z
-        row = self.P[0]
-        for i in range(3):
-            row[i] = self.P[i][0] = 0.0
-        row[0] = var_z
-
-
-class _HarmonicAxis(_AxisFilter):
-    """Oscillation about a drifting centre with an estimated frequency.
-
-    State ``(p, v, c, w)``: ``p'' = -w·(p - c)`` plus white acceleration, where
-    ``c`` is the centre (random walk) and ``w = ω²`` (random walk, kept within
-    ``[W_MIN, w_max]``). ``w → 0`` is constant velocity; a small negative ``w``
-    is allowed so that its estimate is not biased upwards by a clamp at 0.
-    """
-
-    __slots__ = ("q_accel", "q_centre", "q_w", "w_init", "w_max")
-
-    W_MIN = -0.05  # (rad/s)²: over 1 s, cosh√0.05 − 1 ≈ 2.5 %, a mild divergence
-
-    def __init__(
-        self, q_accel: float, q_centre: float, q_w: float, w_max: float, w_init: float
-    ) -> None:
-        super().__init__(4)
-        self.w_init = w_init
-        self.q_accel = q_accel
-        self.q_centre = q_centre
-        self.q_w = q_w
-        self.w_max = w_max
-
-    def propagated(self, dt: float) -> tuple[list[float], list[list[float]]]:
-        p, v, c, w = self.x
-        d = p - c
-        d2 = dt * dt
-        cs, sn, dcs, dsn = _series_cs(w * d2)
-        S = sn * dt  # sin(ω dt)/ω
-        W = w * S  # ω sin(ω dt)
-        # derivatives in w (chain rule through x = w·dt²)
-        dC = dcs * d2
-        dS = dsn * d2 * dt
-        dW = S + w * dS
-        # Jacobian rows 0 and 1 (rows 2 and 3 are the identity)
-        f00, f01, f02, f03 = cs, S, 1.0 - cs, d * dC + v * dS
-        f10, f11, f12, f13 = -W, cs, W, -d * dW + v * dC
-        P0, P1, P2, P3 = self.P
-        a0 = [f00 * P0[j] + f01 * P1[j] + f02 * P2[j] + f03 * P3[j] for j in range(4)]
-        a1 = [f10 * P0[j] + f11 * P1[j] + f12 * P2[j] + f13 * P3[j] for j in range(4)]
-        qa = self.q_accel * self.qscale
-        n00 = a0[0] * f00 + a0[1] * f01 + a0[2] * f02 + a0[3] * f03 + qa * d2 * dt / 3.0
-        n01 = a0[0] * f10 + a0[1] * f11 + a0[2] * f12 + a0[3] * f13 + qa * d2 / 2.0
-        n11 = a1[0] * f10 + a1[1] * f11 + a1[2] * f12 + a1[3] * f13 + qa * dt
-        n22 = P2[2] + self.q_centre * dt
-        n33 = P3[3] + self.q_w * dt
-        return [c + d * cs + v * S, -d * W + v * cs, c, w], [
-            [n00, n01, a0[2], a0[3]],
-            [n01, n11, a1[2], a1[3]],
-            [a0[2], a1[2], n22, P2[3]],
-            [a0[3], a1[3], P2[3], n33],
-        ]
-
-    def extrapolate(self, h: float) -> tuple[float, float, float]:
-        p, v, c, w = self.x
-        d = p - c
-        x = w * h * h
-        if abs(x) < 1e-2:
-            cs = 1.0 - x / 2.0 + x * x / 24.0
-            S = h * (1.0 - x / 6.0 + x * x / 120.0)
-        elif x > 0.0:
-            r = math.sqrt(w)
-            cs = math.cos(r * h)
-            S = math.sin(r * h) / r
-        else:
-            r = math.sqrt(-w)
-            cs = math.cosh(r * h)
-            S = math.sinh(r * h) / r
-        dh = d * cs + v * S
-        return c + dh, v * cs - d * w * S, -w * dh
-
-    def start(self, t: float, z: float, prior: Sequence[float]) -> None:
-        self.t = t
-        w = min(max(self.x[3], self.W_MIN), self.w_max) if self.n > 0 else self.w_init
-        self.x = [z, 0.0, z, w]
-        self.P = [[prior[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
-        self.n = 1
-        self.rejects = 0
-
-    def shift(self, z: float, var_z: float) -> None:
-        jump = z - self.x[0]
-        self.x[0] = z
-        self.x[2] += jump
-        for i in range(4):
-            self.P[0][i] = self.P[i][0] = 0.0
-        self.P[0][0] = var_z
-
-    def clamp(self) -> None:
-        self.x[3] = min(max(self.x[3], self.W_MIN), self.w_max)
 
 
 class KalmanPredictor:
@@ -337,19 +111,19 @@ class KalmanPredictor:
             return (*base, p.init_sigma_accel**2)
         return (*base, p.init_sigma_centre**2, p.init_sigma_omega2**2)
 
-    def _make_axes(self) -> list[_AxisFilter]:
+    def _make_axes(self) -> list[AxisFilter]:
         p = self.params
-        axes: list[_AxisFilter] = []
+        axes: list[AxisFilter] = []
         for i in range(N_AXES):
             angle = _IS_ANGLE[i]
             if p.model == "ca":
                 q = p.q_rotation if angle else p.q_translation
-                axes.append(_CAAxis(q, p.accel_decay_s))
+                axes.append(CAAxis(q, p.accel_decay_s))
             else:
                 qa = p.q_accel_rotation if angle else p.q_accel_translation
                 qc = p.q_centre_rotation if angle else p.q_centre_translation
                 axes.append(
-                    _HarmonicAxis(qa, qc, p.q_omega2, p.max_omega_radps**2, p.init_omega_radps**2)
+                    HarmonicAxis(qa, qc, p.q_omega2, p.max_omega_radps**2, p.init_omega_radps**2)
                 )
         return axes
 
@@ -431,7 +205,7 @@ class KalmanPredictor:
             if _IS_ANGLE[i]:
                 z = _unwrap_near(z, x[0])
             var = self._var_live[i]
-            y, s = _innovation(x, P, 0, z, var)
+            y, s = innovation(x, P, 0, z, var)
             nis = y * y / s
             gated = nis > p.gate_chi2
             if p.noise_alpha > 0.0:
@@ -467,9 +241,9 @@ class KalmanPredictor:
                 ax.shift(z, self._var_live[i])
                 ax.commit(t, ax.x, ax.P, fix=True)
             else:
-                x, P = _correct(x, P, 0, y, s)
+                x, P = correct(x, P, 0, y, s)
                 ax.commit(t, x, P, fix=True)
-            if isinstance(ax, _HarmonicAxis):
+            if isinstance(ax, HarmonicAxis):
                 ax.clamp()
         st.accepted += 1
         return True
@@ -493,13 +267,13 @@ class KalmanPredictor:
         ]
         rot = pin.rpy.rpyToMatrix(rpy[0], rpy[1], rpy[2]).tolist()
         world = [r[0] * body[0] + r[1] * body[1] + r[2] * body[2] for r in rot]
-        plans: list[tuple[_AxisFilter, list[float], list[list[float]], float, float]] = []
+        plans: list[tuple[AxisFilter, list[float], list[list[float]], float, float]] = []
         for i in range(3):
             ax = axes[i]
             if ax.n == 0 or t - ax.t > p.max_gap_s:
                 continue  # a velocity alone cannot start or restart an axis' position
             x, P = ax.propagated(t - ax.t)
-            y, s = _innovation(x, P, 1, world[i], self._var_dvl)
+            y, s = innovation(x, P, 1, world[i], self._var_dvl)
             if y * y > p.gate_chi2 * s:
                 st.rejected_outlier += 1
                 return False
@@ -508,9 +282,9 @@ class KalmanPredictor:
             st.ignored += 1
             return False
         for ax, x, P, y, s in plans:
-            x, P = _correct(x, P, 1, y, s)
+            x, P = correct(x, P, 1, y, s)
             ax.commit(t, x, P, fix=False)  # readiness counts position fixes only
-            if isinstance(ax, _HarmonicAxis):
+            if isinstance(ax, HarmonicAxis):
                 ax.clamp()
         st.accepted += 1
         return True
@@ -524,7 +298,7 @@ class KalmanPredictor:
             states = [ax.extrapolate(min(max(t - ax.t, -cap), cap)) for ax in self._axes]
             pose, vel, acc = zip(*states, strict=True)
             return Prediction(t, pose, vel, acc)
-        # _HarmonicAxis.extrapolate inlined: this runs on every control tick
+        # HarmonicAxis.extrapolate inlined: this runs on every control tick
         cos, sin, cosh, sinh, sqrt = math.cos, math.sin, math.cosh, math.sinh, math.sqrt
         pose_l = []
         vel_l = []
