@@ -49,7 +49,8 @@ from orion_daemon.config.model import Config
 from orion_daemon.core.records import MasterArmHalf, NavKind, NavSample
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.controller import Controller
-from orion_daemon.motion.kinematics import _solve_vec, arm_kinematics
+from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.motion.linalg import _solve_vec
 from tools.drift import BENCH_DRIFT
 
 Q_MASTER = (0.0, 0.5, -0.7, 0.0, 0.7, 0.0)

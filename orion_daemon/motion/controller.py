@@ -41,7 +41,8 @@ from orion_daemon.motion.compensation import (
     se3_to_pose6,
     smoothstep5,
 )
-from orion_daemon.motion.kinematics import ArmKinematics, IkResult, damped_pinv_apply
+from orion_daemon.motion.kinematics import ArmKinematics, IkResult
+from orion_daemon.motion.linalg import damped_pinv_apply
 from orion_daemon.motion.predict import Prediction, Predictor, make_predictor
 from orion_daemon.motion.predict.base import wrap_angle
 from orion_daemon.motion.predict.scorer import ResidualScorer

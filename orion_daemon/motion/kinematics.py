@@ -17,9 +17,8 @@ at that position) and reports ``saturated=True``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,45 +26,12 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from orion_daemon.config.motion import IkParams
+from orion_daemon.motion.arm_model import load_arm_model
+from orion_daemon.motion.linalg import FloatArray, _solve_mat, _solve_vec
 from orion_daemon.motion.wrist import closed_form_solutions, wrist_geometry
 
 if TYPE_CHECKING:
     from orion_daemon.config.model import Config
-
-from orion_daemon.core.errors import ConfigError
-
-FloatArray = npt.NDArray[np.float64]
-
-# np.linalg.solve spends ~4 µs per call in argument checking; the gufunc under it
-# takes ~1.4 µs for a 3×3 system. The IK solves three small systems per
-# iteration, so the difference is a noticeable share of the control cycle. The
-# gufunc is a numpy internal, hence the fallback. Both return NaN-free results
-# for the positive-definite systems built here; NaN inputs are caught by the
-# caller's finiteness check.
-_solve_vec: Callable[[FloatArray, FloatArray], FloatArray]
-_solve_mat: Callable[[FloatArray, FloatArray], FloatArray]
-try:
-    from numpy.linalg import _umath_linalg as _ul
-
-    _solve_vec = _ul.solve1
-    _solve_mat = _ul.solve
-except (ImportError, AttributeError):  # pragma: no cover - depends on the numpy build
-    _solve_vec = np.linalg.solve  # type: ignore[assignment]
-    _solve_mat = np.linalg.solve  # type: ignore[assignment]
-
-_EYE6 = np.eye(6)
-
-
-def damped_pinv_apply(J: FloatArray, rhs: FloatArray, damping: float) -> FloatArray:
-    """``Jᵀ (J Jᵀ + λ² I)⁻¹ rhs``: the damped least-squares map of task rates to joints.
-
-    ``rhs`` is a 6-vector or a 6×k matrix (several right-hand sides at once).
-    """
-    JJt = J @ J.T + (damping * damping) * _EYE6
-    if rhs.ndim == 1:
-        return J.T @ _solve_vec(JJt, rhs)
-    return J.T @ _solve_mat(JJt, rhs)
-
 
 #: Regularisation of the position null-space projector. The step itself is damped
 #: by ``IkParams.damping``; the projector must stay (almost) exact, or orientation
@@ -111,40 +77,6 @@ def arm_kinematics(cfg: Config) -> ArmKinematics:
         [j.max for j in cfg.arm.joints],
         cfg.ik,
     )
-
-
-def load_arm_model(urdf_path: Path, joint_names: Sequence[str], tool_frame: str) -> pin.Model:
-    """Build the arm model from a URDF and check it against the configured names.
-
-    The URDF's actuated joints must be exactly ``joint_names`` in that order,
-    each with one configuration coordinate; ``tool_frame`` must be a frame of
-    the model. Any problem is one :class:`ConfigError` naming the file.
-    """
-    source = str(urdf_path)
-    if not urdf_path.is_file():
-        raise ConfigError(f"{source}: cannot read URDF: no such file")
-    try:
-        model = pin.buildModelFromUrdf(source)
-    except (RuntimeError, ValueError, OSError) as exc:
-        detail = " ".join(str(exc).split()) or type(exc).__name__
-        raise ConfigError(f"{source}: not a valid URDF: {detail}") from None
-    urdf_joints = [str(model.names[i]) for i in range(1, model.njoints)]
-    wanted = [str(n) for n in joint_names]
-    if urdf_joints != wanted:
-        raise ConfigError(
-            f"{source}: joints do not match the config: joints in URDF: {urdf_joints}, "
-            f"config names: {wanted}"
-        )
-    if model.nq != len(wanted) or model.nv != len(wanted):
-        multi = [str(model.names[i]) for i in range(1, model.njoints) if model.joints[i].nq != 1]
-        raise ConfigError(
-            f"{source}: every joint needs one coordinate (revolute/prismatic); "
-            f"joints with more: {multi}"
-        )
-    if not model.existFrame(tool_frame):
-        frames = [str(f.name) for f in model.frames]
-        raise ConfigError(f"{source}: no tool frame {tool_frame!r}; frames in URDF: {frames}")
-    return model
 
 
 class ArmKinematics:
@@ -538,3 +470,7 @@ class ArmKinematics:
         if not math.isfinite(float(dq @ dq)):
             return None
         return dq
+
+
+#: load_arm_model is re-exported: the model and its solver are one import for their users.
+__all__ = ["ArmKinematics", "IkResult", "arm_kinematics", "load_arm_model", "se3_error"]

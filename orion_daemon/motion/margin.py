@@ -32,7 +32,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from orion_daemon.motion.kinematics import ArmKinematics, damped_pinv_apply
+from orion_daemon.motion.kinematics import ArmKinematics
+from orion_daemon.motion.linalg import damped_pinv_apply
 
 FloatArray = npt.NDArray[np.float64]
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
