@@ -2,7 +2,9 @@
 
 Prints every module over ``--module-lines`` and every function (or method) over
 ``--function-lines``, with its line count; exit 1 if any is found that
-``ALLOWED`` does not list with a reason. Run by tests/test_layout.py.
+``ALLOWED`` does not list with a reason. ``tests/test_sizes.py`` runs the same
+check (:func:`unexplained`) and also fails on an ``ALLOWED`` entry that no
+longer applies, so the table only ever holds live exceptions.
 """
 
 from __future__ import annotations
@@ -17,13 +19,24 @@ MODULE_LINES = 500
 FUNCTION_LINES = 80
 
 #: path relative to the package (or "path:function") -> why it may be longer.
-ALLOWED: dict[str, str] = {}
+ALLOWED: dict[str, str] = {
+    "motion/controller.py": (
+        "one class for compensated mode's three tasks (predictor, compensation + IK, output), "
+        "which share state by latest-value handoff; their math already lives in its own "
+        "modules, and splitting the class would scatter that shared state"
+    ),
+}
 
 
-def oversized(module_lines: int, function_lines: int) -> list[tuple[str, int]]:
+def oversized(
+    module_lines: int = MODULE_LINES,
+    function_lines: int = FUNCTION_LINES,
+    package: Path = PACKAGE,
+) -> list[tuple[str, int]]:
+    """Every module and function of ``package`` over its limit, as (name, lines)."""
     out: list[tuple[str, int]] = []
-    for path in sorted(PACKAGE.rglob("*.py")):
-        rel = str(path.relative_to(PACKAGE))
+    for path in sorted(package.rglob("*.py")):
+        rel = path.relative_to(package).as_posix()
         text = path.read_text()
         n = len(text.splitlines())
         if n > module_lines:
@@ -36,6 +49,17 @@ def oversized(module_lines: int, function_lines: int) -> list[tuple[str, int]]:
     return out
 
 
+def unexplained(found: list[tuple[str, int]]) -> list[tuple[str, int]]:
+    """The oversized names that ``ALLOWED`` gives no reason for."""
+    return [(name, n) for name, n in found if not ALLOWED.get(name)]
+
+
+def stale(found: list[tuple[str, int]]) -> list[str]:
+    """``ALLOWED`` entries that are no longer oversized (or no longer exist)."""
+    names = {name for name, _ in found}
+    return sorted(name for name in ALLOWED if name not in names)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--module-lines", type=int, default=MODULE_LINES)
@@ -45,7 +69,7 @@ def main() -> int:
     for name, n in oversized(args.module_lines, args.function_lines):
         reason = ALLOWED.get(name)
         print(f"{name}: {n} lines" + (f" (allowed: {reason})" if reason else ""))
-        bad += reason is None
+        bad += not reason
     return 1 if bad else 0
 
 

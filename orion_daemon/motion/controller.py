@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import pinocchio as pin
 
 from orion_daemon.config.limits import JointLimit
@@ -42,14 +41,12 @@ from orion_daemon.motion.compensation import (
     smoothstep5,
 )
 from orion_daemon.motion.kinematics import ArmKinematics, IkResult
-from orion_daemon.motion.linalg import damped_pinv_apply
+from orion_daemon.motion.linalg import FloatArray, damped_pinv_apply
 from orion_daemon.motion.predict import Prediction, Predictor, make_predictor
 from orion_daemon.motion.predict.base import wrap_angle
 from orion_daemon.motion.predict.scorer import ResidualScorer
 from orion_daemon.motion.quality import AxisGain
 from orion_daemon.motion.trajectory import JointTrajectory, TrajectoryStep
-
-FloatArray = npt.NDArray[np.float64]
 
 NAV_BUFFER = 64  # samples between two predictor ticks; more is a stalled task, not data
 #: A prediction made longer ago than this is not used: the predictor task has
