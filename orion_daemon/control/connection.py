@@ -1,8 +1,8 @@
 """One connection to the control socket: its writer, its streams, and how it is dropped.
 
-A reply is queued on the transport and never waited for: a client whose
-buffer passes the server's high-water mark, or whose drain stalls, is dropped
-so that the daemon's loop never waits on a reader.
+A reply is queued on the transport; a client whose buffer passes the
+server's high-water mark, or whose drain stalls past the server's timeout, is
+dropped rather than waited for, so the daemon's loop never waits on a reader.
 """
 
 from __future__ import annotations
