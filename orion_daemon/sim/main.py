@@ -37,10 +37,12 @@ from orion_daemon.config.overrides import override_buses
 from orion_daemon.core.errors import BusError, ConfigError
 from orion_daemon.runtime.clock import MonotonicClock
 from orion_daemon.runtime.logs import configure_logging
-from orion_daemon.sim.can_sim import CanSimulator, SimLog, TipDeviation
+from orion_daemon.sim.can_sim import CanSimulator
+from orion_daemon.sim.deviation import TipDeviation
 from orion_daemon.sim.paths import DEFAULT_CONFIG, DEFAULT_PLANT, SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, list_scenarios, load_scenario
+from orion_daemon.sim.simlog import SimLog
 
 DEFAULT_SCENARIOS = SCENARIOS
 CONTROLLER_CHOICES = ("ours", "paper", "oracle", "uncompensated")
@@ -113,6 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="engage compensation at this time, s (default: the scenario's switch)",
     )
     g.add_argument("--json", action="store_true", help="print the results as JSON")
+    _add_realtime_args(p)
+    return p
+
+
+def _add_realtime_args(p: argparse.ArgumentParser) -> None:
+    """The real-time modes' options: the daemon alongside (--live), or real buses."""
     lv = p.add_argument_group("real time, daemon and simulator in one process (no CAN needed)")
     lv.add_argument(
         "--live",
@@ -139,7 +147,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=5.0,
         help="seconds between progress log lines (default: 5)",
     )
-    return p
 
 
 # ------------------------------------------------------------------------------ helpers

@@ -45,10 +45,15 @@ class AxisFilter:
         self.nis = 1.0  # running mean of the normalised innovation squared
         self.qscale = 1.0  # process-noise inflation it drives
 
-    def adapt(self, nis: float, alpha: float, limit: float) -> None:
-        """Inflate the process noise while innovations stay larger than the model expects."""
+    def adapt(self, nis: float, alpha: float, floor: float, limit: float) -> None:
+        """Move the process-noise scale so that the NIS averages 1 (its log integrates NIS − 1).
+
+        An integrator, not a proportional scale: the scale settles wherever the
+        innovations match the model, whatever factor that takes, in either
+        direction (``KalmanParams.adapt_alpha``).
+        """
         self.nis += alpha * (nis - self.nis)
-        self.qscale = min(max(self.nis, 1.0), limit)
+        self.qscale = min(max(self.qscale * math.exp(alpha * (nis - 1.0)), floor), limit)
 
     def propagated(self, dt: float) -> tuple[list[float], list[list[float]]]:
         """State and covariance ``dt`` after the filter time (not stored)."""
