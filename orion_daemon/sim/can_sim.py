@@ -80,6 +80,13 @@ from orion_daemon.sim.navsensor import NavOutput, NavSensor
 from orion_daemon.sim.plant import ArmPlant, PlantParams
 from orion_daemon.sim.scenario import GroundTruth, Scenario, build_master, build_nav, build_vehicle
 from orion_daemon.sim.simlog import SimLog, SimTables
+from orion_daemon.sim.station_keeping import (
+    CouplingLog,
+    CouplingRecorder,
+    StationKeeper,
+    StationKeepingParams,
+    StationKeptMotion,
+)
 from orion_daemon.sim.vehicle import VehicleMotion
 from orion_daemon.sim.wire import FrameSender, sim_edge, wrap_attitude
 
@@ -166,6 +173,7 @@ class CanSimulator:
         log_rate_hz: float = DEFAULT_LOG_RATE_HZ,
         progress_s: float | None = None,
         log: Any = None,
+        station_keeping: StationKeepingParams | None = None,
     ) -> None:
         _check_inputs(cfg, scenario, plant_params, log_rate_hz)
         self.cfg = cfg
@@ -174,8 +182,13 @@ class CanSimulator:
         self.clock = clock
         self.log = log or structlog.get_logger("orion.sim")
         self.codec = Codec.from_config(cfg)
-        # the world
-        self.motion: VehicleMotion = build_vehicle(scenario, self.seed)
+        # the world: the scenario's motion, plus the vehicle's station keeping if enabled
+        sk = station_keeping if station_keeping is not None else scenario.station_keeping
+        self.keeper = StationKeeper(sk) if sk is not None and sk.enabled else None
+        base = build_vehicle(scenario, self.seed)
+        self._kept = None if self.keeper is None else StationKeptMotion(base, self.keeper)
+        self.motion: VehicleMotion = base if self._kept is None else self._kept
+        self.coupling = CouplingRecorder()
         self.nav: NavSensor = build_nav(scenario, self.seed, self.motion)
         self.master: MasterArm = build_master(scenario)
         self.plant = ArmPlant(plant_params, scenario.master.q0, scenario.master.jaw)
@@ -252,9 +265,14 @@ class CanSimulator:
         elif isinstance(rec, StatusRecord):
             self.last_status = rec
             self.counters.status_received += 1
+            self.coupling.on_status(self.scenario_time(rec.t), rec)
         elif isinstance(rec, MarginRecord):
             self.last_margin = rec
             self.counters.margin_received += 1
+            ts = self.scenario_time(rec.t)
+            self.coupling.on_margin(ts, rec)
+            if self._kept is not None:
+                self._kept.on_margin(ts, rec, self.last_status)
         elif isinstance(rec, InputsRecord):
             self.last_inputs = rec
 
@@ -386,11 +404,15 @@ class CanSimulator:
         """Everything logged so far (copies; the simulator may go on)."""
         return self._tables.sim_log(self.cfg.arm.joint_names)
 
+    def coupling_log(self) -> CouplingLog:
+        """Heartbeats and margin frames heard, and the station keeper's offset (copies)."""
+        return self.coupling.log(self.keeper)
+
     def stats(self) -> dict[str, Any]:
         """Counters as plain data."""
         c = self.counters
         e = self.edge.stats
-        return {
+        out: dict[str, Any] = {
             "sent": dict(sorted(c.sent.items())),
             "received": e.received,
             "accepted": e.accepted,
@@ -413,6 +435,16 @@ class CanSimulator:
             "dvl_sent": c.dvl_sent,
             "truth_samples": len(self._tables.truth),
         }
+        if self.keeper is not None:
+            k = self.keeper.stats
+            out["station_keeping"] = {
+                "frames": k.frames,
+                "no_margin_frames": k.no_margin_frames,
+                "saturated_frames": k.saturated_frames,
+                "late_frames": k.late_frames,
+                "setpoint_m": [round(float(x), 4) for x in self.keeper.setpoint()],
+            }
+        return out
 
     # ------------------------------------------------------------ lifecycle
     def open(self) -> None:

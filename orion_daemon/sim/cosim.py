@@ -54,6 +54,7 @@ from orion_daemon.sim.paths import DEFAULT_PLANT
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, build_master
 from orion_daemon.sim.simlog import SimLog
+from orion_daemon.sim.station_keeping import CouplingLog, StationKeepingParams
 from orion_daemon.sim.wire import check_same_wire
 
 ControllerName = Literal["uncompensated", "paper", "ours", "oracle"]
@@ -173,6 +174,8 @@ class CosimResult:
     sim_stats: dict[str, Any]
     #: Real seconds the run took (not deterministic; everything else is).
     wall_time_s: float
+    #: Heartbeats and COMP_MARGIN frames the vehicle side heard, and its station keeping.
+    coupling: CouplingLog | None = None
 
     def deviation(self, t_from: float | None = None) -> TipDeviation:
         """:func:`tip_deviation` from ``t_from`` (default: the engage time, else 0)."""
@@ -293,6 +296,7 @@ async def run_cosim_async(
     daemon_factory: DaemonFactory = default_daemon,
     channel_prefix: str | None = None,
     sim_cfg: Config | None = None,
+    station_keeping: StationKeepingParams | None = None,
 ) -> CosimResult:
     """:func:`run_cosim` on the running event loop."""
     wall0 = time.perf_counter()
@@ -309,7 +313,14 @@ async def run_cosim_async(
     clock = VirtualClock()
     buses = unique_virtual_buses(cfg, channel_prefix)
     daemon = daemon_factory(cfg, clock, buses)
-    sim = CanSimulator(world_cfg, scenario, plant, clock, buses, run_seed)
+    sim = CanSimulator(
+        world_cfg, scenario, plant, clock, buses, run_seed, station_keeping=station_keeping
+    )
+    if name in TRUTH_FED and sim.keeper is not None:
+        raise ValueError(
+            f"controller {name!r} reads the vehicle's future pose, which station keeping "
+            "makes depend on frames not sent yet: run it without station keeping"
+        )
     if name in TRUTH_FED:
         ctl = daemon.controller
         ctl.predictor = TruthPredictor(sim.motion, ctl.predictor.lookahead_s, sim.scenario_time)
@@ -353,6 +364,7 @@ async def run_cosim_async(
         daemon_snapshot=snapshot,
         sim_stats=sim.stats(),
         wall_time_s=time.perf_counter() - wall0,
+        coupling=sim.coupling_log(),
     )
 
 
@@ -368,6 +380,7 @@ def run_cosim(
     daemon_factory: DaemonFactory = default_daemon,
     channel_prefix: str | None = None,
     sim_cfg: Config | None = None,
+    station_keeping: StationKeepingParams | None = None,
 ) -> CosimResult:
     """Run the daemon against the simulator for ``duration_s`` of virtual time.
 
@@ -378,7 +391,9 @@ def run_cosim(
     must agree with ``cfg`` on buses, frames and joints.
     ``duration_s`` defaults to the scenario's, ``seed`` to the scenario's seed,
     ``engage_at_s`` to the scenario operator's first "compensate" switch,
-    ``plant_params`` to ``hwconfig/sim_plant.yaml``.
+    ``plant_params`` to ``hwconfig/sim_plant.yaml``, ``station_keeping`` to the
+    scenario's (``StationKeepingParams(enabled=False)`` turns it off; see
+    :mod:`orion_daemon.sim.station_keeping`).
     """
     return asyncio.run(
         run_cosim_async(
@@ -392,5 +407,6 @@ def run_cosim(
             daemon_factory=daemon_factory,
             channel_prefix=channel_prefix,
             sim_cfg=sim_cfg,
+            station_keeping=station_keeping,
         )
     )

@@ -13,6 +13,11 @@ own axes (surge, sway, heave: displacements along the vehicle's nose, side
 and up, turned with its attitude), each with its explicit phase, plus an
 optional smooth random walk bounded by a box (:class:`RandomWalkSpec`).
 
+``station_keeping`` (optional mapping, keys of
+:class:`~orion_daemon.sim.station_keeping.StationKeepingParams`) adds the
+vehicle's station keeping that consumes the daemon's COMP_MARGIN and
+re-centres the vehicle; ``enabled: false`` keeps the parameters and turns it off.
+
 Units in scenario files: metres, m/s, seconds; angles of the vehicle's
 attitude motion in degrees (``*_deg``), everything else in radians
 (``*_rad``). ``table_row`` carries the seed paper's Table I figures in cm for
@@ -44,6 +49,7 @@ from orion_daemon.config.schema import (
 from orion_daemon.core.errors import ConfigError
 from orion_daemon.sim.master import MasterArm, MasterParams
 from orion_daemon.sim.navsensor import NavSensor, NavSensorParams
+from orion_daemon.sim.station_keeping import StationKeepingParams
 from orion_daemon.sim.vehicle import (
     PAPER_PHASES,
     IrregularMotion,
@@ -265,6 +271,8 @@ class Scenario:
     nav: NavSensorParams = NavSensorParams()
     description: str = ""
     table_row: TableRow | None = None
+    #: The vehicle's station keeping consuming COMP_MARGIN (None or ``enabled: false``: none).
+    station_keeping: StationKeepingParams | None = None
 
     def check(self) -> None:
         if not self.name:
