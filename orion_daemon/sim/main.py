@@ -13,7 +13,9 @@ Two ways to run:
   SIGINT/SIGTERM stop it cleanly.
 
 ``--list`` lists the scenarios; ``--log-csv PATH`` writes the ground-truth time
-series.
+series. ``--station-keeping`` / ``--no-station-keeping`` turn the vehicle's
+station keeping on COMP_MARGIN on or off in any mode (default: the scenario's
+``station_keeping`` key; :mod:`orion_daemon.sim.station_keeping`).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from orion_daemon.sim.paths import DEFAULT_CONFIG, DEFAULT_PLANT, SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
 from orion_daemon.sim.scenario import Scenario, list_scenarios, load_scenario
 from orion_daemon.sim.simlog import SimLog
+from orion_daemon.sim.station_keeping import StationKeepingParams
 
 DEFAULT_SCENARIOS = SCENARIOS
 CONTROLLER_CHOICES = ("ours", "paper", "oracle", "uncompensated")
@@ -96,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the ground-truth time series to this CSV file",
     )
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
+    p.add_argument(
+        "--station-keeping",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the vehicle re-centres itself on the daemon's COMP_MARGIN (default: as the "
+        "scenario's station_keeping key says; its parameters, else the defaults)",
+    )
     g = p.add_argument_group("in-process co-simulation (virtual time)")
     g.add_argument(
         "--inprocess",
@@ -159,6 +169,16 @@ def resolve_scenario(arg: str, directory: Path) -> Path:
         return named
     known = ", ".join(p.stem for p in list_scenarios(directory)) or "none"
     raise UsageError(f"--scenario: got {arg!r}, expected a scenario file or one of: {known}")
+
+
+def with_station_keeping(scenario: Scenario, enabled: bool | None) -> Scenario:
+    """The scenario with its station keeping turned on or off (None: as it is)."""
+    if enabled is None:
+        return scenario
+    params = scenario.station_keeping or StationKeepingParams()
+    return dataclasses.replace(
+        scenario, station_keeping=dataclasses.replace(params, enabled=enabled)
+    )
 
 
 def _fmt_dev(label: str, dev: TipDeviation, wall: float | None) -> str:
@@ -318,6 +338,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenario = load_scenario(resolve_scenario(args.scenario, args.scenario_dir))
         if args.duration is not None and args.duration > scenario.duration_s:
             scenario = dataclasses.replace(scenario, duration_s=args.duration)
+        scenario = with_station_keeping(scenario, args.station_keeping)
+        sk = scenario.station_keeping
+        if args.inprocess and args.controller == "oracle" and sk is not None and sk.enabled:
+            raise UsageError(
+                "--controller oracle reads the vehicle's future pose: not with station keeping"
+            )
         duration = args.duration or scenario.duration_s
         if args.engage_at is not None and not 0.0 <= args.engage_at <= duration:
             raise UsageError(
