@@ -74,19 +74,13 @@ from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.kinematics import arm_kinematics
 from orion_daemon.runtime.clock import Clock
 from orion_daemon.runtime.timing import TaskTiming, run_periodic
+from orion_daemon.sim import station_keeping as skm
 from orion_daemon.sim.deviation import DeviationTracker
 from orion_daemon.sim.master import MasterArm, engage_time
 from orion_daemon.sim.navsensor import NavOutput, NavSensor
 from orion_daemon.sim.plant import ArmPlant, PlantParams
 from orion_daemon.sim.scenario import GroundTruth, Scenario, build_master, build_nav, build_vehicle
 from orion_daemon.sim.simlog import SimLog, SimTables
-from orion_daemon.sim.station_keeping import (
-    CouplingLog,
-    CouplingRecorder,
-    StationKeeper,
-    StationKeepingParams,
-    StationKeptMotion,
-)
 from orion_daemon.sim.vehicle import VehicleMotion
 from orion_daemon.sim.wire import FrameSender, sim_edge, wrap_attitude
 
@@ -173,7 +167,7 @@ class CanSimulator:
         log_rate_hz: float = DEFAULT_LOG_RATE_HZ,
         progress_s: float | None = None,
         log: Any = None,
-        station_keeping: StationKeepingParams | None = None,
+        station_keeping: skm.StationKeepingParams | None = None,
     ) -> None:
         _check_inputs(cfg, scenario, plant_params, log_rate_hz)
         self.cfg = cfg
@@ -183,12 +177,11 @@ class CanSimulator:
         self.log = log or structlog.get_logger("orion.sim")
         self.codec = Codec.from_config(cfg)
         # the world: the scenario's motion, plus the vehicle's station keeping if enabled
-        sk = station_keeping if station_keeping is not None else scenario.station_keeping
-        self.keeper = StationKeeper(sk) if sk is not None and sk.enabled else None
         base = build_vehicle(scenario, self.seed)
-        self._kept = None if self.keeper is None else StationKeptMotion(base, self.keeper)
+        self._kept = skm.StationKeptMotion.build(base, station_keeping or scenario.station_keeping)
+        self.keeper = None if self._kept is None else self._kept.keeper
         self.motion: VehicleMotion = base if self._kept is None else self._kept
-        self.coupling = CouplingRecorder()
+        self.coupling = skm.CouplingRecorder()
         self.nav: NavSensor = build_nav(scenario, self.seed, self.motion)
         self.master: MasterArm = build_master(scenario)
         self.plant = ArmPlant(plant_params, scenario.master.q0, scenario.master.jaw)
@@ -404,7 +397,7 @@ class CanSimulator:
         """Everything logged so far (copies; the simulator may go on)."""
         return self._tables.sim_log(self.cfg.arm.joint_names)
 
-    def coupling_log(self) -> CouplingLog:
+    def coupling_log(self) -> skm.CouplingLog:
         """Heartbeats and margin frames heard, and the station keeper's offset (copies)."""
         return self.coupling.log(self.keeper)
 
@@ -436,14 +429,7 @@ class CanSimulator:
             "truth_samples": len(self._tables.truth),
         }
         if self.keeper is not None:
-            k = self.keeper.stats
-            out["station_keeping"] = {
-                "frames": k.frames,
-                "no_margin_frames": k.no_margin_frames,
-                "saturated_frames": k.saturated_frames,
-                "late_frames": k.late_frames,
-                "setpoint_m": [round(float(x), 4) for x in self.keeper.setpoint()],
-            }
+            out["station_keeping"] = self.keeper.summary()
         return out
 
     # ------------------------------------------------------------ lifecycle

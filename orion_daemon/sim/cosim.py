@@ -284,6 +284,17 @@ def _open_on_one_clock(clock: VirtualClock, daemon: Daemon, sim: CanSimulator) -
     clock.add_pump(sim.edge.pump)
 
 
+def _feed_truth(name: str, daemon: Daemon, sim: CanSimulator) -> None:
+    """Replace the daemon's predictor by the simulator's true vehicle motion."""
+    if sim.keeper is not None:
+        raise ValueError(
+            f"controller {name!r} reads the vehicle's future pose, which station keeping "
+            "makes depend on frames not sent yet: run it without station keeping"
+        )
+    ctl = daemon.controller
+    ctl.predictor = TruthPredictor(sim.motion, ctl.predictor.lookahead_s, sim.scenario_time)
+
+
 async def run_cosim_async(
     cfg: Config,
     scenario: Scenario,
@@ -316,14 +327,8 @@ async def run_cosim_async(
     sim = CanSimulator(
         world_cfg, scenario, plant, clock, buses, run_seed, station_keeping=station_keeping
     )
-    if name in TRUTH_FED and sim.keeper is not None:
-        raise ValueError(
-            f"controller {name!r} reads the vehicle's future pose, which station keeping "
-            "makes depend on frames not sent yet: run it without station keeping"
-        )
     if name in TRUTH_FED:
-        ctl = daemon.controller
-        ctl.predictor = TruthPredictor(sim.motion, ctl.predictor.lookahead_s, sim.scenario_time)
+        _feed_truth(name, daemon, sim)
     engage: list[EngageOutcome] = []
     stop = asyncio.Event()
     _open_on_one_clock(clock, daemon, sim)

@@ -59,6 +59,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -241,6 +242,17 @@ class StationKeeper:
         """The set-point at the newest integrated step."""
         return self._s.copy()
 
+    def summary(self) -> dict[str, Any]:
+        """Counters and the set-point as plain data (the simulator's stats)."""
+        k = self.stats
+        return {
+            "frames": k.frames,
+            "no_margin_frames": k.no_margin_frames,
+            "saturated_frames": k.saturated_frames,
+            "late_frames": k.late_frames,
+            "setpoint_m": [round(float(x), 4) for x in self._s],
+        }
+
 
 class StationKeptMotion:
     """The scenario's vehicle motion plus the station keeper's offset (world translation)."""
@@ -248,6 +260,15 @@ class StationKeptMotion:
     def __init__(self, base: VehicleMotion, keeper: StationKeeper) -> None:
         self.base = base
         self.keeper = keeper
+
+    @classmethod
+    def build(
+        cls, base: VehicleMotion, params: StationKeepingParams | None
+    ) -> StationKeptMotion | None:
+        """``base`` station-kept by ``params``; None when there are none or they are disabled."""
+        if params is None or not params.enabled:
+            return None
+        return cls(base, StationKeeper(params))
 
     def pose(self, t: float) -> Vec:
         o, _ = self.keeper.state(t)
