@@ -74,6 +74,7 @@ from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.kinematics import arm_kinematics
 from orion_daemon.runtime.clock import Clock
 from orion_daemon.runtime.timing import TaskTiming, run_periodic
+from orion_daemon.sim import station_keeping as skm
 from orion_daemon.sim.deviation import DeviationTracker
 from orion_daemon.sim.master import MasterArm, engage_time
 from orion_daemon.sim.navsensor import NavOutput, NavSensor
@@ -166,6 +167,7 @@ class CanSimulator:
         log_rate_hz: float = DEFAULT_LOG_RATE_HZ,
         progress_s: float | None = None,
         log: Any = None,
+        station_keeping: skm.StationKeepingParams | None = None,
     ) -> None:
         _check_inputs(cfg, scenario, plant_params, log_rate_hz)
         self.cfg = cfg
@@ -174,8 +176,12 @@ class CanSimulator:
         self.clock = clock
         self.log = log or structlog.get_logger("orion.sim")
         self.codec = Codec.from_config(cfg)
-        # the world
-        self.motion: VehicleMotion = build_vehicle(scenario, self.seed)
+        # the world: the scenario's motion, plus the vehicle's station keeping if enabled
+        base = build_vehicle(scenario, self.seed)
+        self._kept = skm.StationKeptMotion.build(base, station_keeping or scenario.station_keeping)
+        self.keeper = None if self._kept is None else self._kept.keeper
+        self.motion: VehicleMotion = base if self._kept is None else self._kept
+        self.coupling = skm.CouplingRecorder()
         self.nav: NavSensor = build_nav(scenario, self.seed, self.motion)
         self.master: MasterArm = build_master(scenario)
         self.plant = ArmPlant(plant_params, scenario.master.q0, scenario.master.jaw)
@@ -252,9 +258,14 @@ class CanSimulator:
         elif isinstance(rec, StatusRecord):
             self.last_status = rec
             self.counters.status_received += 1
+            self.coupling.on_status(self.scenario_time(rec.t), rec)
         elif isinstance(rec, MarginRecord):
             self.last_margin = rec
             self.counters.margin_received += 1
+            ts = self.scenario_time(rec.t)
+            self.coupling.on_margin(ts, rec)
+            if self._kept is not None:
+                self._kept.on_margin(ts, rec, self.last_status)
         elif isinstance(rec, InputsRecord):
             self.last_inputs = rec
 
@@ -386,11 +397,15 @@ class CanSimulator:
         """Everything logged so far (copies; the simulator may go on)."""
         return self._tables.sim_log(self.cfg.arm.joint_names)
 
+    def coupling_log(self) -> skm.CouplingLog:
+        """Heartbeats and margin frames heard, and the station keeper's offset (copies)."""
+        return self.coupling.log(self.keeper)
+
     def stats(self) -> dict[str, Any]:
         """Counters as plain data."""
         c = self.counters
         e = self.edge.stats
-        return {
+        out: dict[str, Any] = {
             "sent": dict(sorted(c.sent.items())),
             "received": e.received,
             "accepted": e.accepted,
@@ -413,6 +428,9 @@ class CanSimulator:
             "dvl_sent": c.dvl_sent,
             "truth_samples": len(self._tables.truth),
         }
+        if self.keeper is not None:
+            out["station_keeping"] = self.keeper.summary()
+        return out
 
     # ------------------------------------------------------------ lifecycle
     def open(self) -> None:
