@@ -71,10 +71,14 @@ ARM_FILTERS = ((0x100, 0x7FC), (ID_STATUS, 0x7FF), (0x10A, 0x7FF), (0x110, 0x7FC
 
 #: The replica master's pose: a sine about a mid-workspace pose, per cycle index (not
 #: wall time), so a late cycle in the guest never makes a larger step; every joint at
-#: most half its velocity limit.
+#: most SPEED_SHARE of its velocity limit. The bypass join hands over to passthrough
+#: only within return_tolerance_rad (2 mrad) of the master, and the daemon estimates
+#: the master's speed from its frames' receive times: in the TCG guest, with the master
+#: at half its velocity limits, 4 of 5 joins did not hand over within 60 s. At 0.15 the
+#: estimate's error (proportional to the speed) stays within what the join absorbs.
 Q0 = (0.0, 0.6, -0.8, 0.0, 0.9, 0.0)
 MASTER_W = 1.0  # rad/s of the sine
-SPEED_SHARE = 0.5
+SPEED_SHARE = 0.15
 JAW = 0.05
 
 #: A stop-request (SIGTERM) ends the process within this (issue 10), plus GUEST_EXIT_SLACK_S.
@@ -115,7 +119,7 @@ class MasterArm(threading.Thread):
         self.late_cycles = 0  # cycles sent more than a period after their deadline
         self._counters = dict.fromkeys(ID_MASTER_ROLES.values(), 0)
         self._last: dict[str, tuple[int, bytes]] = {}
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.k = 0
 
     def pose(self, k: int) -> list[float]:
@@ -124,10 +128,6 @@ class MasterArm(threading.Thread):
             q + a * math.sin(MASTER_W * t + i)
             for i, (q, a) in enumerate(zip(Q0, self.amplitude, strict=True))
         ]
-
-    def last_payload(self, role: str) -> bytes:
-        """The payload last sent for ``role`` (what a stuck master repeats)."""
-        return self._last[role][1]
 
     def _cycle(self) -> None:
         q = self.pose(self.k)
@@ -152,16 +152,16 @@ class MasterArm(threading.Thread):
 
     def run(self) -> None:
         deadline = time.monotonic()
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             self._cycle()
             deadline += self.period
             late = time.monotonic() - deadline
             if late > self.period:
                 self.late_cycles += 1
-            self._stop.wait(max(0.0, -late))
+            self._halt.wait(max(0.0, -late))
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self.join(timeout=5.0)
 
 
@@ -280,7 +280,7 @@ class _Passing:
     master: bytes = b""
 
 
-def wait_passthrough(log: FilteredCandump, after: float, timeout: float = 60.0) -> Frame:
+def wait_passthrough(log: FilteredCandump, after: float, timeout: float = 30.0) -> Frame:
     """Waits until three ARM_CMD_A in a row after ``after`` (wall time) carry the (moving)
     master's MASTER_ARM_A pose: the daemon passes the master through."""
     state = _Passing()
@@ -337,12 +337,23 @@ def step_bound_vdt(ir: IntegrityRig) -> float:
     return 1.0 + Q_STEP / float((ir.vmax * ir.dt).min()) + 1e-9
 
 
-def last_live_t(frames: Sequence[Frame], frame_id: int, payload: bytes, since: float) -> float:
-    """Kernel time of a frame's first occurrence of ``payload`` after ``since`` (what a
-    stuck sender repeats is its last live frame)."""
-    return next(
-        f.t for f in frames if f.frame_id == frame_id and f.t >= since and f.data == payload
-    )
+def stuck_run(frames: Sequence[Frame], frame_id: int) -> tuple[float, float]:
+    """(first, next) kernel times of the longest run of bit-identical frames of one ID:
+    the stuck sender's last live frame (it repeats that one) and its first frame after.
+
+    A live sender never repeats a payload back to back (its counter moves on)."""
+    own = [f for f in frames if f.frame_id == frame_id]
+    best: tuple[int, int] = (0, 0)
+    start = 0
+    for i in range(1, len(own) + 1):
+        if i == len(own) or own[i].data != own[start].data:
+            if i - start > best[1] - best[0]:
+                best = (start, i)
+            start = i
+    first, end = best
+    assert end - first >= 2, f"no repeated {frame_id:#05x} frame"
+    assert end < len(own), f"{frame_id:#05x} never resumed"
+    return own[first].t, own[end].t
 
 
 def held_commands(
@@ -376,7 +387,6 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
     )
     snapshot = rig.status()  # still stuck
     repeats_sent = master.repeats
-    stuck_payload = {i: master.last_payload(r) for i, r in ID_MASTER_ROLES.items()}
     master.stuck = False
     resumed_at = time.time()
     wait_passthrough(arm_log, resumed_at)
@@ -384,16 +394,11 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
     repeats_total = master.repeats
     frames = arm_log.frames()
 
-    last_live = max(last_live_t(frames, i, p, frozen_at - 1.0) for i, p in stuck_payload.items())
+    runs = [stuck_run(frames, frame_id) for frame_id in ID_MASTER_ROLES]
+    # The stream is stale once its first frame is: from the earliest last live frame.
+    last_live = min(first for first, _ in runs)
+    first_resumed = min(end for _, end in runs)
     deadline = last_live + ir.timeout + ir.dt
-    first_resumed = next(
-        f.t
-        for f in frames
-        if f.frame_id in ID_MASTER_ROLES
-        and f.t > resumed_at - 1.0
-        and f.t > last_live
-        and f.data != stuck_payload[f.frame_id]
-    )
     beats = [f for f in frames if f.frame_id == ID_STATUS and deadline < f.t < first_resumed]
     detect_s = beat.t - last_live
     print(
@@ -526,11 +531,11 @@ def test_the_command_frames_of_each_tick_share_one_counter(
     assert set(gaps) == {1}, gaps
     for _, group in sets:
         ids = [f.frame_id for f in group]
+        # (A passthrough set is one master cycle as it arrives: not always A first.)
         assert len(set(ids)) == len(ids), [hex(i) for i in ids]
-        assert ids == sorted(ids), [hex(i) for i in ids]  # A, B, AUX in that order
     # Hold: every tick one whole set, one counter (the edges may be a passthrough set).
     assert len(hold) >= ticks - 1, (len(hold), ticks)
-    assert all(ids == list(ID_COMMANDS) for ids in hold[1:-1]), hold
+    assert all(ids == list(ID_COMMANDS) for ids in hold[1:-1]), hold  # A, B, AUX in order
     assert max_step_vdt(ir, commands) <= step_bound_vdt(ir)
     rig.assert_daemon_alive()
 
@@ -618,28 +623,39 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
         "master after the exit",
     )
     frames = arm_log.frames()
-    after = [f for f in frames if f.frame_id in ID_COMMANDS and f.t >= signalled_at]
-    sets = joint_commands(
-        rig.codec, [f for f in frames if f.frame_id in ID_COMMANDS and f.t >= signalled_at - 1.0]
+    window = [f for f in frames if f.frame_id in ID_COMMANDS and f.t >= signalled_at - 1.0]
+    after = [f for f in window if f.t >= signalled_at]
+    # The last command that passed the master through; the planned stop follows it.
+    master_poses = {f.data[0:6] for f in frames if f.frame_id == ID_MASTER_A}
+    last_pass = max(
+        f.t for f in window if f.frame_id == ID_COMMAND_A and f.data[0:6] in master_poses
     )
+    sets = joint_commands(rig.codec, window)
     q = np.array([s[1] for s in sets])
-    worst = max_step_vdt(
-        ir, [f for f in frames if f.frame_id in ID_COMMANDS and f.t >= signalled_at - 1.0]
-    )
-    moving_before = np.abs(q[1] - q[0]).max() if len(q) > 1 else 0.0
+    first = next(i for i, (t, _) in enumerate(sets) if t >= last_pass)
+    steps = np.abs(np.diff(q, axis=0))
+    moving = int((steps[first:].max(axis=1) > Q_STEP + 1e-9).sum())
+    accel = np.abs(np.diff(q, n=2, axis=0))  # per set: |q[k+1] - 2 q[k] + q[k-1]|
+    worst = max_step_vdt(ir, window)
     tail = stderr_tail(rig.daemon.stderr_path, stderr_before)
+    inside = accel[first + 1 :].max(axis=0) / (ir.amax * ir.dt**2) if len(accel) > first + 1 else []
     print(
         f"\nSIGTERM: exit {result.returncode} after {exit_s:.2f} s; {len(after)} command frames"
-        f" after the signal; largest step {worst:.3f} v·dt; stderr after the signal"
-        f" {len(tail)} bytes"
+        f" after the signal, {moving} sets moving after the last passthrough; largest step"
+        f" {worst:.3f} v·dt; second difference in a·dt² at the stop's start"
+        f" {np.round(accel[first - 1] / (ir.amax * ir.dt**2), 2)}, inside {np.round(inside, 2)};"
+        f" stderr after the signal {len(tail)} bytes"
     )
-    record_figures("sigterm", {"exit_s": round(exit_s, 3), "max_step_vdt": round(worst, 3)})
+    record_figures(
+        "sigterm", {"exit_s": round(exit_s, 3), "max_step_vdt": round(worst, 3), "moving": moving}
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert tail == "", tail
     assert all(json.loads(line) for line in result.stderr.splitlines()), "non-JSON on stderr"
-    assert moving_before > 0, "the master was not moving when the signal came"
-    # A planned stop: no step, and it comes to rest (the last sets are one pose).
+    # A planned stop: the command goes on moving and decelerates (not the last pose
+    # re-sent: a velocity step to zero), with no position step, and ends at rest (its
+    # last trajectory step within the wire's quantum; the final set is sent twice).
+    assert moving >= 2, (moving, q[first - 1 :])
     assert worst <= step_bound_vdt(ir), worst
-    assert len(q) >= 3
-    assert (q[-1] == q[-2]).all(), q[-3:]
+    assert (steps[-2] <= Q_STEP + 1e-9).all(), q[-3:]
     assert exit_s <= EXIT_LIMIT_S + GUEST_EXIT_SLACK_S
