@@ -57,6 +57,7 @@ from .test_e2e import (
     Rig,
     decode_all,
     profile_config,
+    record_figures,
     start_process,
 )
 
@@ -84,15 +85,6 @@ JAW = 0.05
 #: A stop-request (SIGTERM) ends the process within this (issue 10), plus GUEST_EXIT_SLACK_S.
 EXIT_LIMIT_S = 2.0
 GUEST_EXIT_SLACK_S = 8.0  # provisional: replaced by the measured figure below
-
-
-def record_figures(test: str, figures: dict[str, Any]) -> None:
-    """One JSON line with this test's figures to ``$VCAN_TIER_FIGURES``, when it is set."""
-    path = os.environ.get("VCAN_TIER_FIGURES")
-    if not path:
-        return
-    with Path(path).open("a", encoding="utf-8") as out:
-        out.write(json.dumps({"test": test, **figures}) + "\n")
 
 
 # ------------------------------------------------------------------ the master arm
@@ -426,7 +418,9 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
     worst = max_step_vdt(ir, frames)
     record_figures(
         "stuck_master",
-        {"detect_s": round(detect_s, 4), "max_step_vdt": round(worst, 3), "repeats": repeats_total},
+        detect_s=round(detect_s, 4),
+        max_step_vdt=round(worst, 3),
+        repeats=repeats_total,
     )
     # No step anywhere: passthrough, the stop, the hold and the join back.
     assert worst <= step_bound_vdt(ir), worst
@@ -442,13 +436,8 @@ def test_one_missing_master_frame_is_stale_and_named(
     omitted_at = time.time()
     master.omit = frozenset({"master_a"})
     beat = arm_log.wait(stale_beat(Status.MASTER_STALE, omitted_at), 30, "MASTER_STALE heartbeat")
-    has_inputs = any(m.frame_id == ID_DAEMON_INPUTS for m in inputs_db().messages)
-    inputs = (
-        arm_log.wait(
-            lambda f: f.frame_id == ID_DAEMON_INPUTS and f.t > beat.t, 30, "DAEMON_INPUTS after it"
-        )
-        if has_inputs
-        else None
+    inputs = arm_log.wait(
+        lambda f: f.frame_id == ID_DAEMON_INPUTS and f.t > beat.t, 30, "DAEMON_INPUTS after it"
     )
     snapshot = rig.status()
     master.omit = frozenset()
@@ -474,11 +463,11 @@ def test_one_missing_master_frame_is_stale_and_named(
     assert all(f.faults & Status.MASTER_STALE for f in beats)
     assert detect_s <= ir.timeout + ir.dt + 1.0 / rig.cfg.tasks.status_hz, detect_s
     # DAEMON_INPUTS: one bit per input frame; the master's says A alone is missing.
-    if inputs is not None:
-        signals = inputs_db().get_message_by_frame_id(ID_DAEMON_INPUTS).decode(inputs.data)
-        assert isinstance(signals, dict)
-        master_bits = {name: signals[name] for name in ("MasterA", "MasterB", "MasterAux")}
-        assert master_bits == {"MasterA": 1, "MasterB": 0, "MasterAux": 0}, signals
+    # DAEMON_INPUTS, decoded by cantools: one bit per input frame, 1 = missing.
+    signals = inputs_db().get_message_by_frame_id(ID_DAEMON_INPUTS).decode(inputs.data)
+    assert isinstance(signals, dict)
+    master_bits = {name: signals[name] for name in ("MasterA", "MasterB", "MasterAux")}
+    assert master_bits == {"MasterA": 1, "MasterB": 0, "MasterAux": 0}, signals
     assert master_stale_frames(snapshot) == ["MASTER_ARM_A"]
     assert "MASTER_STALE" in snapshot["faults"]
     assert snapshot["bypass_holding"] is True
@@ -487,9 +476,7 @@ def test_one_missing_master_frame_is_stale_and_named(
     assert len(held) >= 2
     assert all(q == held[0] for q in held)
     worst = max_step_vdt(ir, frames)
-    record_figures(
-        "missing_master_a", {"detect_s": round(detect_s, 4), "max_step_vdt": round(worst, 3)}
-    )
+    record_figures("missing_master_a", detect_s=round(detect_s, 4), max_step_vdt=round(worst, 3))
     assert worst <= step_bound_vdt(ir), worst
     rig.assert_daemon_alive()
 
@@ -594,11 +581,9 @@ def test_deadman_release_stops_and_holds_then_rejoins_the_master_without_a_step(
     assert all(q == held[0] for q in held), "the command did not hold"
     record_figures(
         "deadman",
-        {
-            "detect_s": round(detect_s, 4),
-            "join_s": round(joined.t - press, 3),
-            "max_step_vdt": round(worst, 3),
-        },
+        detect_s=round(detect_s, 4),
+        join_s=round(joined.t - press, 3),
+        max_step_vdt=round(worst, 3),
     )
     assert worst <= step_bound_vdt(ir), worst
     rig.assert_daemon_alive()
@@ -647,7 +632,11 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
         f" stderr after the signal {len(tail)} bytes"
     )
     record_figures(
-        "sigterm", {"exit_s": round(exit_s, 3), "max_step_vdt": round(worst, 3), "moving": moving}
+        "sigterm",
+        exit_s=round(exit_s, 3),
+        last_command_s=round(after[-1].t - signalled_at, 3) if after else None,
+        max_step_vdt=round(worst, 3),
+        moving=moving,
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert tail == "", tail
