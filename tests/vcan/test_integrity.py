@@ -19,7 +19,6 @@ import functools
 import itertools
 import json
 import math
-import os
 import signal
 import threading
 import time
