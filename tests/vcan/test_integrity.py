@@ -392,35 +392,42 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
     deadline = last_live + ir.timeout + ir.dt
     beats = [f for f in frames if f.frame_id == ID_STATUS and deadline < f.t < first_resumed]
     detect_s = beat.t - last_live
-    print(
-        f"\nstuck master: {repeats_total} repeats; MASTER_STALE {detect_s:.3f} s after the last"
-        f" live frame (timeout {ir.timeout} s + tick {ir.dt} s); {len(beats)} heartbeats while"
-        f" stuck; sender late cycles {master.late_cycles}"
-    )
-    assert beats, "no heartbeat between the detection deadline and the master's return"
-    assert all(f.faults & Status.MASTER_STALE for f in beats), [hex(f.faults) for f in beats]
-    # The heartbeat comes every 1/status_hz: detected within timeout + tick, reported
-    # by the next beat at the latest.
-    assert detect_s <= ir.timeout + ir.dt + 1.0 / rig.cfg.tasks.status_hz, detect_s
-    # Not one repeat refreshed the stream: each was rejected as a repeated counter.
+    # Not one repeat may refresh the stream: each is rejected as a repeated counter.
     rise = after["rejected"].get("counter_repeat", 0) - before["rejected"].get("counter_repeat", 0)
-    assert rise == repeats_total, (rise, repeats_total)
-    assert "MASTER_STALE" in snapshot["faults"]
-    assert snapshot["bypass_holding"] is True
-    assert master_stale_frames(snapshot) == list(MASTER_NAMES)
-    assert repeats_sent > 0
     # The commands hold: from the end of the longest planned stop to the master's return
     # every command set is the same pose (it follows nothing, not the frozen master).
     held = held_commands(ir, frames, deadline + ir.stop_s, first_resumed)
-    assert len(held) >= 2, held
-    assert all(q == held[0] for q in held)
     worst = max_step_vdt(ir, frames)
+    early = [
+        (round(f.t - last_live, 3), hex(f.faults))
+        for f in frames
+        if f.frame_id == ID_STATUS and last_live < f.t < first_resumed
+    ][:6]
+    print(
+        f"\nstuck master: {repeats_total} repeats sent, {rise} rejected as counter_repeat;"
+        f" MASTER_STALE {detect_s:.3f} s after the last live frame (timeout {ir.timeout} s +"
+        f" tick {ir.dt} s); first heartbeats (s after it, faults) {early}; {len(beats)}"
+        f" heartbeats while stuck; sender late cycles {master.late_cycles}"
+    )
     record_figures(
         "stuck_master",
         detect_s=round(detect_s, 4),
         max_step_vdt=round(worst, 3),
         repeats=repeats_total,
+        rejected_repeats=rise,
     )
+    assert rise == repeats_total, (rise, repeats_total)
+    assert beats, "no heartbeat between the detection deadline and the master's return"
+    assert all(f.faults & Status.MASTER_STALE for f in beats), early
+    # The heartbeat comes every 1/status_hz: detected within timeout + tick, reported
+    # by the next beat at the latest.
+    assert detect_s <= ir.timeout + ir.dt + 1.0 / rig.cfg.tasks.status_hz, detect_s
+    assert "MASTER_STALE" in snapshot["faults"]
+    assert snapshot["bypass_holding"] is True
+    assert master_stale_frames(snapshot) == list(MASTER_NAMES)
+    assert repeats_sent > 0
+    assert len(held) >= 2, held
+    assert all(q == held[0] for q in held)
     # No step anywhere: passthrough, the stop, the hold and the join back.
     assert worst <= step_bound_vdt(ir), worst
     rig.assert_daemon_alive()
