@@ -19,6 +19,7 @@ import functools
 import itertools
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -83,7 +84,12 @@ JAW = 0.05
 
 #: A stop-request (SIGTERM) ends the process within this (issue 10), plus GUEST_EXIT_SLACK_S.
 EXIT_LIMIT_S = 2.0
-GUEST_EXIT_SLACK_S = 8.0  # provisional: replaced by the measured figure below
+#: In the TCG guest (~1/20 of native speed) the exit took 0.96 s and 1.11 s from the
+#: signal (two runs, tcg-guest profile): the planned stop was on the bus 0.22 s after
+#: it, the rest is the interpreter's exit (gc, module teardown: ~0.05 s natively). One
+#: second more covers that teardown taking twice as long on a loaded host; on a host
+#: with vcan (shipped profile) the 2 s hold without it.
+GUEST_EXIT_SLACK_S = 1.0 if os.environ.get("VCAN_TIER_IN_GUEST") == "1" else 0.0
 
 
 # ------------------------------------------------------------------ the master arm
