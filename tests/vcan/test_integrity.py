@@ -86,7 +86,7 @@ JAW = 0.05
 EXIT_LIMIT_S = 2.0
 #: In the TCG guest (~1/20 of native speed) the exit took 0.96 s and 1.11 s from the
 #: signal (two runs, tcg-guest profile): the planned stop was on the bus 0.22 s after
-#: it, the rest is the interpreter's exit (gc, module teardown: ~0.05 s natively). One
+#: it, the rest is the process ending (buses closed, gc, interpreter teardown). One
 #: second more covers that teardown taking twice as long on a loaded host; on a host
 #: with vcan (shipped profile) the 2 s hold without it.
 GUEST_EXIT_SLACK_S = 1.0 if os.environ.get("VCAN_TIER_IN_GUEST") == "1" else 0.0
