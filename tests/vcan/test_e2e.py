@@ -804,6 +804,21 @@ class JointSeries:
     q: FloatArray  # (N, 6)
 
 
+def after_a_half() -> Callable[[Frame], bool]:
+    """A ``wait`` match for the first MASTER_ARM_B recorded after a MASTER_ARM_A: a
+    capture may start between the two halves of a period, and a B half alone is
+    no joint vector (:func:`joint_series`)."""
+    seen_a = False
+
+    def match(frame: Frame) -> bool:
+        nonlocal seen_a
+        if frame.frame_id == ID_MASTER_A:
+            seen_a = True
+        return seen_a and frame.frame_id == ID_MASTER_B
+
+    return match
+
+
 def joint_series(records: Sequence[Record]) -> JointSeries:
     """Full joint vectors, one per B half (sent after its A half in the same period)."""
     half: list[float] | None = None
@@ -868,7 +883,7 @@ def test_compensated_tool_holds_still_in_the_world(
     heartbeats.wait(ready_status, START_TIMEOUT, "heartbeat with every input fresh")
     # The master arm's pose, from a short recording of its frames before engaging.
     masters = capture({ARM: MASTER_AB})
-    masters.wait(lambda f: f.frame_id == ID_MASTER_B, 30, "master frame")
+    masters.wait(after_a_half(), 30, "MASTER_ARM_B after a MASTER_ARM_A")
     masters.stop()
     master = joint_series(decode_all(codec, masters.select(ID_MASTER_A, ID_MASTER_B)))
     assert len(master.t) > 0
