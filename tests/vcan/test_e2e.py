@@ -103,9 +103,11 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: The emulated (TCG) guest of tools/vcan_tier.py cannot hold the shipped rates: its two
 #: vCPUs run the daemon, the simulator, candump and the test at ~1/20 of native speed
 #: (docs/vcan-tier.md). At half the rates the daemon and the simulator each took 91-95 %
-#: of a vCPU and commands came at 40 of 50 Hz on an idle host, so every rate is a
-#: quarter of the shipped one; the master and feedback timeouts are 5 frame periods.
-TCG_GUEST = RateProfile("tcg-guest", 25.0, 12.5, 12.5, 0.04, 4.0)
+#: of a vCPU and commands came at 40 of 50 Hz on an idle host; at a quarter (25 Hz,
+#: frames every 40 ms) they took 82 and 84 % and commands came at 22.8 of 25 Hz on an
+#: idle host once the tier had grown (fresh clone, 20:55), so every rate is a fifth of
+#: the shipped one; the master and feedback timeouts are 5 frame periods.
+TCG_GUEST = RateProfile("tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0)
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
 PROFILE = PROFILES[
