@@ -39,7 +39,7 @@ from orion_daemon.config.overrides import override_buses
 from orion_daemon.core.errors import BusError, ConfigError
 from orion_daemon.runtime.clock import MonotonicClock
 from orion_daemon.runtime.logs import configure_logging
-from orion_daemon.sim.can_sim import CanSimulator
+from orion_daemon.sim.can_sim import DEFAULT_LOG_RATE_HZ, CanSimulator
 from orion_daemon.sim.deviation import TipDeviation
 from orion_daemon.sim.paths import DEFAULT_CONFIG, DEFAULT_PLANT, SCENARIOS
 from orion_daemon.sim.plant import PlantParams, load_plant_params
@@ -156,6 +156,13 @@ def _add_realtime_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=5.0,
         help="seconds between progress log lines (default: 5)",
+    )
+    r.add_argument(
+        "--truth-hz",
+        type=_positive_hz,
+        default=DEFAULT_LOG_RATE_HZ,
+        help=f"ground-truth sample rate (tip deviation, --log-csv), Hz "
+        f"(default: {DEFAULT_LOG_RATE_HZ:g}); lower it where CPU is scarce",
     )
 
 
@@ -281,6 +288,16 @@ def _on_signal(stop: asyncio.Event, sig: signal.Signals, log: Any) -> None:
     stop.set()
 
 
+def _positive_hz(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected a rate in Hz") from None
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"got {text}, expected a rate > 0 Hz")
+    return value
+
+
 def run_realtime(
     cfg: Config, scenario: Scenario, plant: PlantParams, args: argparse.Namespace
 ) -> int:
@@ -288,7 +305,15 @@ def run_realtime(
     log = structlog.get_logger("orion.sim")
     report = args.report_every if args.report_every and args.report_every > 0 else None
     sim = CanSimulator(
-        cfg, scenario, plant, MonotonicClock(), buses, args.seed, progress_s=report, log=log
+        cfg,
+        scenario,
+        plant,
+        MonotonicClock(),
+        buses,
+        args.seed,
+        log_rate_hz=args.truth_hz,
+        progress_s=report,
+        log=log,
     )
     sim.open()
     asyncio.run(_serve_realtime(sim, args.duration or scenario.duration_s, log))

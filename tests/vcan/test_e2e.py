@@ -96,6 +96,9 @@ class RateProfile:
     input_period_s: float
     #: The canplayer fixture's timestamps are stretched by this factor.
     playback_stretch: float
+    #: orion-sim's ground-truth sample rate (--truth-hz): the tests score from the
+    #: bus, the simulator's truth only feeds its progress line.
+    truth_hz: float = 100.0
 
 
 #: The shipped configuration's rates: where the kernel has vcan (a real machine).
@@ -106,8 +109,11 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: of a vCPU and commands came at 40 of 50 Hz on an idle host; at a quarter (25 Hz,
 #: frames every 40 ms) they took 82 and 84 % and commands came at 22.8 of 25 Hz on an
 #: idle host once the tier had grown (fresh clone, 20:55), so every rate is a fifth of
-#: the shipped one; the master and feedback timeouts are 5 frame periods.
-TCG_GUEST = RateProfile("tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0)
+#: the shipped one; the master and feedback timeouts are 5 frame periods. At a fifth the
+#: two still took 90 % each (commands 17.2 of 20 Hz): most of the simulator's work is
+#: its 100 Hz ground truth (22 of 30 ms per simulated second natively,
+#: tools/bench_sim.py), which the tests do not use, so it samples at 10 Hz here.
+TCG_GUEST = RateProfile("tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0)
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
 PROFILE = PROFILES[
@@ -483,6 +489,8 @@ def with_sim(rig: Rig) -> Rig:
             str(PROCESS_LIFETIME),
             "--report-every",
             "10",
+            "--truth-hz",
+            f"{PROFILE.truth_hz:g}",
         )
         rig.processes.append(rig.sim)
     return rig
