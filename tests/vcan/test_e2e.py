@@ -99,6 +99,8 @@ class RateProfile:
     #: orion-sim's ground-truth sample rate (--truth-hz): the tests score from the
     #: bus, the simulator's truth only feeds its progress line.
     truth_hz: float = 100.0
+    #: The daemon's heartbeat (and workspace-margin) rate.
+    status_hz: float = 10.0
 
 
 #: The shipped configuration's rates: where the kernel has vcan (a real machine).
@@ -112,8 +114,11 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: the shipped one; the master and feedback timeouts are 5 frame periods. At a fifth the
 #: two still took 90 % each (commands 17.2 of 20 Hz): most of the simulator's work is
 #: its 100 Hz ground truth (22 of 30 ms per simulated second natively,
-#: tools/bench_sim.py), which the tests do not use, so it samples at 10 Hz here.
-TCG_GUEST = RateProfile("tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0)
+#: tools/bench_sim.py), which the tests do not use, so it samples at 10 Hz here. The
+#: daemon's dearest task is its status tick (heartbeat + workspace-margin walks: 0.98 ms
+#: mean natively against 0.15 ms for a command tick, a 20 s cosim at these rates), and in
+#: the guest a tick ~20x longer delays the command task behind it: heartbeats at 5 Hz.
+TCG_GUEST = RateProfile("tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0, status_hz=5.0)
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
 PROFILE = PROFILES[
@@ -465,6 +470,7 @@ def profile_config(workdir: Path) -> Path:
     raw["tasks"]["command_hz"] = PROFILE.command_hz
     raw["tasks"]["compensation_hz"] = PROFILE.compensation_hz
     raw["tasks"]["predictor_hz"] = PROFILE.predictor_hz
+    raw["tasks"]["status_hz"] = PROFILE.status_hz
     path = workdir / f"profile-{PROFILE.name}.yaml"
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return path
