@@ -421,17 +421,9 @@ def start_process(rig_dir: Path, program: str, *args: str) -> ManagedProcess:
     )
 
 
-@pytest.fixture(scope="module")
-def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
-    """orion-daemon on vcan0/vcan1 for the whole module, up once its log says so."""
-    workdir = tmp_path_factory.mktemp("e2e")
-    config_path = profile_config(workdir)
-    cfg = load_config(config_path)
-    socket_path = workdir / "control.sock"
-    started = time.monotonic()
-    daemon = start_process(
-        workdir,
-        "orion-daemon",
+def daemon_args(config_path: Path, socket_path: Path, *extra: str) -> tuple[str, ...]:
+    """orion-daemon's arguments in the tier: the profile's config on vcan0/vcan1."""
+    return (
         "--config",
         str(config_path),
         "--interface",
@@ -440,7 +432,19 @@ def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) ->
         CHANNEL_MAP,
         "--socket",
         str(socket_path),
+        *extra,
     )
+
+
+@pytest.fixture(scope="module")
+def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    """orion-daemon on vcan0/vcan1 for the whole module, up once its log says so."""
+    workdir = tmp_path_factory.mktemp("e2e")
+    config_path = profile_config(workdir)
+    cfg = load_config(config_path)
+    socket_path = workdir / "control.sock"
+    started = time.monotonic()
+    daemon = start_process(workdir, "orion-daemon", *daemon_args(config_path, socket_path))
     rig = Rig(
         cfg, Codec.from_config(cfg), workdir, config_path, socket_path, daemon, processes=[daemon]
     )

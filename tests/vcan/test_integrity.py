@@ -40,7 +40,6 @@ from orion_daemon.core.records import CommandHalf
 
 from .test_e2e import (
     ARM,
-    CHANNEL_MAP,
     DBC,
     ID_COMMAND_A,
     ID_COMMAND_AUX,
@@ -55,6 +54,7 @@ from .test_e2e import (
     FilteredCandump,
     Frame,
     Rig,
+    daemon_args,
     decode_all,
     profile_config,
     record_figures,
@@ -204,21 +204,9 @@ def integrity(
     )
     master = MasterArm(bus, codec, vmax.tolist(), cfg.can.master.period_s)
     started = time.monotonic()
-    daemon = start_process(
-        workdir,
-        "orion-daemon",
-        "--config",
-        str(config_path),
-        "--interface",
-        "socketcan",
-        "--channel-map",
-        CHANNEL_MAP,
-        "--socket",
-        str(socket_path),
-        # At warning a clean run logs nothing: stderr after SIGTERM must stay empty.
-        "--log-level",
-        "warning",
-    )
+    # At warning a clean run logs nothing: stderr after SIGTERM must stay empty.
+    args = daemon_args(config_path, socket_path, "--log-level", "warning")
+    daemon = start_process(workdir, "orion-daemon", *args)
     rig = Rig(cfg, codec, workdir, config_path, socket_path, daemon, processes=[daemon])
     beats = FilteredCandump({ARM: ((ID_STATUS, 0x7FF),)}, workdir / "start.log", lifetime=300)
     try:
