@@ -41,6 +41,7 @@ tasks:
   compensation_hz: 50.0
   predictor_hz: 50.0
   status_hz: 10.0
+  margin_hz: 50.0
 
 control:
   socket: /run/orion-daemon/control.sock

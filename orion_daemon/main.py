@@ -124,7 +124,7 @@ def summary(cfg: Config) -> str:
     t = cfg.tasks
     lines.append(
         f"  tasks: command {t.command_hz:g} Hz, compensation {t.compensation_hz:g} Hz, "
-        f"predictor {t.predictor_hz:g} Hz, status {t.status_hz:g} Hz"
+        f"predictor {t.predictor_hz:g} Hz, status {t.status_hz:g} Hz, margin {t.margin_hz:g} Hz"
     )
     return "\n".join(lines)
 

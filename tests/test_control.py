@@ -267,6 +267,9 @@ async def test_hello_and_status(channel_prefix: str, sock_path: Path) -> None:
         assert status["control"]["clients"] == 1
         assert status["control"]["requests"] == 2
         assert status["tasks"]["command"]["ticks"] == 50
+        # Every task on its own timer, the margin walk too (50 Hz shipped).
+        assert set(status["tasks"]) == {"command", "predictor", "compensation", "status", "margin"}
+        assert status["tasks"]["margin"]["ticks"] == 25
         await conn.close()
 
 

@@ -18,7 +18,13 @@ import pytest
 
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.kinematics import arm_kinematics
-from orion_daemon.motion.margin import AXES, NO_AXIS, axis_margin, workspace_margin
+from orion_daemon.motion.margin import (
+    AXES,
+    NO_AXIS,
+    IncrementalMargin,
+    axis_margin,
+    workspace_margin,
+)
 from tests.harness import load_test_config
 
 CFG = load_test_config()
@@ -100,6 +106,21 @@ def test_margin_summary_closest_axis_and_correction() -> None:
     assert min(*after.plus[:3], *after.minus[:3]) > min(*m.plus[:3], *m.minus[:3])
 
 
+def test_incremental_margin_reset_drops_partial_walks() -> None:
+    """A partial build is not empty; reset empties it, so a re-engagement starts afresh."""
+    inc = IncrementalMargin(KIN, MOUNT)
+    assert inc.empty
+    inc.advance(START, 1)
+    assert not inc.empty
+    assert inc.margin is None
+    while inc.margin is None:
+        inc.advance(START, 1)
+    assert not inc.empty
+    inc.reset()
+    assert inc.empty
+    assert inc.margin is None
+
+
 def test_daemon_sends_comp_margin_while_compensating() -> None:
     """In a compensated co-simulation the simulator receives COMP_MARGIN at the status
     rate: "no margin" (Closest 15) before engagement, a margin after it, matching the
@@ -114,7 +135,7 @@ def test_daemon_sends_comp_margin_while_compensating() -> None:
         duration_s=12.0, engage_at_s=2.0,
     )  # fmt: skip
     stats = res.sim_stats
-    # one per heartbeat (10 Hz), like DAEMON_STATUS
+    # one per heartbeat (10 Hz), like DAEMON_STATUS, whatever the margin task's rate
     assert stats["margin_received"] == stats["status_received"] > 100
     margin = res.daemon_snapshot["margin"]
     assert margin is not None, "no complete margin within 10 s of compensation"

@@ -194,6 +194,9 @@ class TaskRates:
     compensation_hz: float = 50.0
     predictor_hz: float = 50.0
     status_hz: float = 10.0
+    #: The workspace-margin walk: MARGIN_STEPS_PER_TICK continuation steps a tick
+    #: (runtime/heartbeat.py), its own task so no status tick grows long.
+    margin_hz: float = 50.0
 
     def check(self) -> None:
         check_positive("command_hz", self.command_hz, "a rate > 0 Hz")
@@ -202,6 +205,7 @@ class TaskRates:
         check_positive("compensation_hz", self.compensation_hz, "a rate > 0 Hz")
         check_positive("predictor_hz", self.predictor_hz, "a rate > 0 Hz")
         check_positive("status_hz", self.status_hz, "a rate > 0 Hz")
+        check_positive("margin_hz", self.margin_hz, "a rate > 0 Hz")
 
 
 @dataclass(frozen=True, slots=True)

@@ -249,7 +249,7 @@ class IncrementalMargin:
     """The twelve margin walks spread over calls, at most ``steps`` trial steps a call.
 
     For a control loop: each walk costs tens of Jacobians, so a whole margin is
-    built over several status ticks, deterministically (a fixed step budget,
+    built over many margin ticks, deterministically (a fixed step budget,
     not a time budget, so a replay reproduces it). A walk starts from the joint
     vector current at its start; :attr:`margin` is the latest complete set.
     """
@@ -269,6 +269,11 @@ class IncrementalMargin:
         self._values: list[float | None] = [None] * 12
         self._index = 0
         self._walk: Generator[None, None, float] | None = None
+
+    @property
+    def empty(self) -> bool:
+        """No margin and no walk under way (as after :meth:`reset`)."""
+        return self.margin is None and self._walk is None and self._index == 0
 
     def advance(self, q: npt.ArrayLike, steps: int) -> None:
         """Spend up to ``steps`` trial steps; start walks from ``q`` as they begin."""

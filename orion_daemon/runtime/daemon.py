@@ -271,6 +271,10 @@ class Daemon:
         """The status task: DAEMON_STATUS, DAEMON_INPUTS, COMP_MARGIN (Heartbeat.tick)."""
         self.heartbeat.tick(now)
 
+    def margin_tick(self, now: float) -> None:
+        """The margin task: one slice of the workspace-margin walk (Heartbeat.margin_tick)."""
+        self.heartbeat.margin_tick(now)
+
     @property
     def margin(self) -> Margin | None:
         """The latest complete workspace margin (None when not holding the tool)."""
@@ -412,6 +416,7 @@ class Daemon:
             "compensation": self.compensation_tick,
             "command": self.command_tick,
             "status": self.status_tick,
+            "margin": self.margin_tick,
         }
 
     def phases(self) -> dict[str, float]:

@@ -3,9 +3,12 @@
 :class:`Heartbeat` owns what the status task sends each beat, in this order:
 DAEMON_STATUS (mode, condition bits, input ages, rejections since the last
 beat), DAEMON_INPUTS (one bit per input frame that is missing) and COMP_MARGIN
-(the workspace margin, rebuilt a few walk steps per beat), each with its own
-4-bit counter; it owns the per-beat baselines ("since the last beat") and the
-incremental margin. :meth:`Heartbeat.snapshot` is the same state as plain data.
+(the latest complete workspace margin), each with its own 4-bit counter; it
+owns the per-beat baselines ("since the last beat"). The margin itself is
+rebuilt by the margin task (:meth:`Heartbeat.margin_tick`), a walk step per
+tick: asyncio runs one tick at a time, so a long status tick would delay the
+command tick that falls due behind it. :meth:`Heartbeat.snapshot` is the same
+state as plain data.
 
 Rules kept here:
 
@@ -38,10 +41,11 @@ from orion_daemon.runtime.output import CommandOutput
 from orion_daemon.runtime.timing import GcPauses, TaskTiming
 
 AGE_SATURATION_S = 2.55  # what the heartbeat's 8-bit age field can carry
-#: Margin walk steps per status tick: each is two Jacobians, a few FKs and 6×6
-#: solves; the twelve walks take some 10-30 steps each, so a complete margin is
-#: rebuilt every few seconds at the 10 Hz status rate (the vehicle's drift is slow).
-MARGIN_STEPS_PER_TICK = 6
+#: Margin walk steps per margin tick: each is a few Jacobians, FKs and 6×6 solves
+#: (tools/bench_margin.py prints its cost); the twelve walks take some 10-30 steps
+#: each, so a complete margin is rebuilt every few seconds at the shipped 50 Hz
+#: margin rate (the vehicle's drift is slow).
+MARGIN_STEPS_PER_TICK = 1
 
 
 class Heartbeat:
@@ -70,8 +74,8 @@ class Heartbeat:
         self._trajectory_errors_at_beat = 0
         self._bus_errors_at_beat = 0
         self._tx_errors_at_beat = 0
-        # Workspace margin for station keeping (motion.margin), built a few walk
-        # steps per status tick so the tick stays short (see MARGIN_STEPS_PER_TICK).
+        # Workspace margin for station keeping (motion.margin), built a walk step
+        # per margin tick so every tick stays short (see MARGIN_STEPS_PER_TICK).
         self._margin = IncrementalMargin(
             kin, pose6_to_se3((*cfg.arm.mount.xyz, *cfg.arm.mount.rpy))
         )
@@ -132,7 +136,7 @@ class Heartbeat:
         self._status_counter = (self._status_counter + 1) % 16
         self.edge.send(self.cfg.can.status.bus, frame_id, payload)
         self._inputs_tick(now)
-        self._margin_tick()
+        self._send_margin()
         self._rejects_at_last_beat = rejects
         self._trajectory_errors_at_beat = self.controller.trajectory_errors
         self._bus_errors_at_beat = self.edge.stats.bus_errors
@@ -149,16 +153,25 @@ class Heartbeat:
 
     @property
     def margin(self) -> Margin | None:
-        """The latest complete workspace margin (None when not holding the tool)."""
+        """The latest complete workspace margin (None when not holding the tool).
+
+        Checked here as well as in :meth:`margin_tick`: the status tick that
+        follows a release must not send the margin the next margin tick drops.
+        """
+        if not self.controller.engaged or self.output.command_q is None:
+            return None
         return self._margin.margin
 
-    def _margin_tick(self) -> None:
-        """Refresh one axis of the workspace margin and send COMP_MARGIN."""
+    def margin_tick(self, now: float) -> None:
+        """One slice of the margin walk while holding the tool; otherwise drop the margin."""
         command_q = self.output.command_q
         if self.controller.engaged and command_q is not None:
             self._margin.advance(command_q, MARGIN_STEPS_PER_TICK)
-        elif self._margin.margin is not None or self._margin._walk is not None:
+        elif not self._margin.empty:
             self._margin.reset()
+
+    def _send_margin(self) -> None:
+        """Send COMP_MARGIN: the latest complete margin, or "none known"."""
         m = self.margin
         values = (
             [0.0] * 6 + [float(NO_AXIS)]

@@ -18,7 +18,7 @@ from orion_daemon.runtime.clock import Clock
 
 STAGGER_S = 20e-6  # between the deadlines of consecutive tasks (task_phases)
 #: The daemon's tasks in the order they fall due within one instant.
-TASK_ORDER = ("command", "predictor", "compensation", "status")
+TASK_ORDER = ("command", "predictor", "compensation", "status", "margin")
 
 # Log-spaced bucket edges from 1 µs to ~10 s: fine enough for p50/p99 read-outs.
 _EDGES_S: tuple[float, ...] = tuple(1e-6 * 10 ** (i / 10) for i in range(71))
@@ -179,6 +179,7 @@ def task_timings(rates: TaskRates) -> dict[str, TaskTiming]:
         "compensation": TaskTiming("compensation", 1.0 / rates.compensation_hz),
         "command": TaskTiming("command", 1.0 / rates.command_hz),
         "status": TaskTiming("status", 1.0 / rates.status_hz),
+        "margin": TaskTiming("margin", 1.0 / rates.margin_hz),
     }
 
 
@@ -187,7 +188,7 @@ def task_phases(stagger: bool) -> dict[str, float]:
 
     Staggered (the real daemon): the tasks fall due a few microseconds
     apart, command first, then predictor, compensation (it reads the fresh
-    prediction) and status. Ties between equal deadlines are broken by the
+    prediction), status and the margin walk. Ties between equal deadlines are broken by the
     loop's timer heap in no particular order, so with equal deadlines a
     command tick could wait behind the IK solve; microsecond offsets fix
     the order and still let one wake-up serve them all (offsets of a

@@ -99,8 +99,10 @@ class RateProfile:
     #: orion-sim's ground-truth sample rate (--truth-hz): the tests score from the
     #: bus, the simulator's truth only feeds its progress line.
     truth_hz: float = 100.0
-    #: The daemon's heartbeat (and workspace-margin) rate.
+    #: The daemon's heartbeat rate.
     status_hz: float = 10.0
+    #: The daemon's workspace-margin walk rate (a walk step per tick).
+    margin_hz: float = 50.0
 
 
 #: The shipped configuration's rates: where the kernel has vcan (a real machine).
@@ -115,10 +117,15 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: two still took 90 % each (commands 17.2 of 20 Hz): most of the simulator's work is
 #: its 100 Hz ground truth (22 of 30 ms per simulated second natively,
 #: tools/bench_sim.py), which the tests do not use, so it samples at 10 Hz here. The
-#: daemon's dearest task is its status tick (heartbeat + workspace-margin walks: 0.98 ms
-#: mean natively against 0.15 ms for a command tick, a 20 s cosim at these rates), and in
-#: the guest a tick ~20x longer delays the command task behind it: heartbeats at 5 Hz.
-TCG_GUEST = RateProfile("tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0, status_hz=5.0)
+#: daemon's longest tick was its status tick (heartbeat + six margin-walk steps: 1.45 ms
+#: mean natively against 0.16 ms for a command tick), which in a guest ~30x slower than
+#: native held the loop past the 50 ms command deadline behind it (commands 14.6 of 20
+#: Hz in a slow guest). The margin walk is now a task of its own, one step a tick (0.22
+#: ms natively), here at 10 Hz, a fifth of the shipped 50: no tick is longer than 0.3 ms
+#: natively, and the daemon took 51 % of a vCPU, commands 19.9 of 20 Hz (23:14 run).
+TCG_GUEST = RateProfile(
+    "tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0, status_hz=5.0, margin_hz=10.0
+)
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
 PROFILE = PROFILES[
@@ -475,6 +482,7 @@ def profile_config(workdir: Path) -> Path:
     raw["tasks"]["compensation_hz"] = PROFILE.compensation_hz
     raw["tasks"]["predictor_hz"] = PROFILE.predictor_hz
     raw["tasks"]["status_hz"] = PROFILE.status_hz
+    raw["tasks"]["margin_hz"] = PROFILE.margin_hz
     path = workdir / f"profile-{PROFILE.name}.yaml"
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return path
@@ -987,6 +995,17 @@ def test_compensated_tool_holds_still_in_the_world(
         rms_cm=[round(100 * float(v), 3) for v in rms],
         max_cm=[round(100 * float(v), 3) for v in peak],
         uncompensated_rms_cm=[round(100 * float(v), 3) for v in rms_moved],
+        cpu=load,
+        # The daemon's own account of each task (since start): where its time goes.
+        tasks={
+            name: {
+                "ticks": t["ticks"],
+                "overruns": t["overruns"],
+                "compute_mean_us": t["compute"]["mean_us"],
+                "lateness_p99_us": t["lateness"]["p99_us"],
+            }
+            for name, t in rig.status()["tasks"].items()
+        },
     )
     assert rate >= RATE_SHARE * PROFILE.command_hz, (
         f"daemon starved: commands at {rate:.1f} Hz of {PROFILE.command_hz:g} (CPU {load})"
