@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from orion_daemon.can.codec import INPUT_BITS, ROLE_SIGNALS, Codec, CounterCheck, Reason, Rejected
 from orion_daemon.can.crc import crc8, crc8_j1850
+from orion_daemon.can.signals import frame_signals
 from orion_daemon.config.load import load_config
 from orion_daemon.config.model import FrameNames
 from orion_daemon.core.records import (
@@ -217,3 +218,22 @@ def test_fast_layout_encodes_exactly_like_cantools(role: str, data: st.DataObjec
         values[sig.name] = data.draw(st.floats(lo, hi, allow_nan=False))
     want = spec.message.encode(values, scaling=True, strict=False)
     assert bytes(spec.layout.encode(values, spec.length)) == want
+
+
+def test_signals_for_viewers_show_what_is_on_the_wire() -> None:
+    fid, data = CODEC.encode("nav_attitude", [0.1, -0.2, 3.0], 7)
+    got = frame_signals(CODEC, fid, data)
+    assert got is not None
+    assert (got.name, got.role, got.crc_ok) == ("NAV_ATTITUDE", "nav_attitude", True)
+    assert got.values["Counter"] == 7
+    assert set(got.values) == {s.name for s in CODEC.by_id[fid].message.signals}
+    # a broken CRC still decodes (a viewer shows it), flagged
+    bad = frame_signals(CODEC, fid, data[:7] + bytes([data[7] ^ 1]))
+    assert bad is not None
+    assert not bad.crc_ok
+    assert bad.values == got.values | {"CRC": float(data[7] ^ 1)}
+    # too short for cantools: no signals, not ok; an ID the DBC does not bind: None
+    short = frame_signals(CODEC, fid, data[:2])
+    assert short is not None
+    assert (short.values, short.crc_ok) == ({}, False)
+    assert frame_signals(CODEC, 0x7FF, data) is None

@@ -1,7 +1,7 @@
 """Command-line overrides of the configured buses: one ``--channel-map`` syntax everywhere.
 
 Every tool that opens or reads the buses (``orion-daemon``, ``orion-sim``,
-``orionctl record``, ``orion-replay``) takes ``--channel-map BUS=CHANNEL,...``,
+``orionctl record``, ``orion-replay``, ``orion-viz --can``) takes ``--channel-map BUS=CHANNEL,...``,
 e.g. ``arm=vcan0,nav=vcan1``, parsed here. A bus name the config does not
 have, a malformed item, a bus named twice and two buses on one channel are
 each refused with one :class:`~orion_daemon.core.errors.ConfigError` naming

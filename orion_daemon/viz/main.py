@@ -8,6 +8,11 @@ slow the daemon), does the forward kinematics itself, and publishes with
 (``--listen HOST:PORT``; ``--no-server`` for none) and/or an MCAP file
 (``--mcap FILE``). If the daemon goes away it reconnects once a second, unless
 ``--exit-on-disconnect``.
+
+With ``--can`` it also reads the configured CAN buses (``--channel-map``,
+``--interface`` as for the daemon), receive-only: every frame is published
+decoded (:mod:`orion_daemon.viz.can_input`); ``--no-daemon`` then shows the
+buses alone, with no daemon to subscribe to.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from typing import Any
 import structlog
 
 from orion_daemon import __version__
-from orion_daemon.core.errors import ConfigError
+from orion_daemon.core.errors import BusError, ConfigError
 from orion_daemon.runtime.logs import configure_logging
 
 DEFAULT_SOCKET = Path("/run/orion-daemon/control.sock")
@@ -61,6 +66,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-server", action="store_true", help="serve no WebSocket (MCAP only)")
     p.add_argument(
         "--mcap", type=Path, default=None, metavar="FILE", help="record to this MCAP file"
+    )
+    p.add_argument(
+        "--can",
+        action="store_true",
+        help="also read the configured CAN buses, receive-only, and publish every frame decoded",
+    )
+    p.add_argument(
+        "--channel-map",
+        default=None,
+        metavar="BUS=CHANNEL,...",
+        help="with --can: put buses on other channels (e.g. arm=vcan0,nav=vcan1)",
+    )
+    p.add_argument("--interface", default=None, help="with --can: python-can interface for all")
+    p.add_argument(
+        "--no-daemon",
+        action="store_true",
+        help="do not subscribe to the daemon (needs --can: the buses alone)",
     )
     p.add_argument("--rate", type=float, default=20.0, help="samples per second (0.1 to 50)")
     p.add_argument("--queue", type=int, default=32, help="daemon-side queue length (1 to 256)")
@@ -119,14 +141,21 @@ async def run(args: argparse.Namespace, log: Any) -> int:
 
     import foxglove
 
+    from orion_daemon.can.codec import Codec
     from orion_daemon.config.load import load_config
+    from orion_daemon.config.overrides import override_buses
+    from orion_daemon.viz.can_input import CanInput
     from orion_daemon.viz.geometry import ArmChain
     from orion_daemon.viz.publish import Publisher
 
     socket_path = args.socket or Path(os.environ.get("ORION_SOCKET", DEFAULT_SOCKET))
-    chain = ArmChain.from_config(load_config(args.config))
+    cfg = load_config(args.config)
     context = foxglove.Context()
-    publisher = Publisher(chain, context)
+    publisher = Publisher(ArmChain.from_config(cfg), context, codec=Codec.from_config(cfg))
+    can_input = None
+    if args.can:
+        buses = override_buses(cfg, args.channel_map, args.interface)
+        can_input = CanInput(buses, publisher.publish_frame, log)
     server = writer = None
     if not args.no_server:
         host, port = parse_listen(args.listen)
@@ -142,6 +171,11 @@ async def run(args: argparse.Namespace, log: Any) -> int:
     if args.duration is not None:
         loop.call_later(args.duration, stop.set)
     try:
+        if can_input is not None:
+            can_input.start(loop)
+            log.info("viz_can", buses={n: f"{b.interface}:{b.channel}" for n, b in buses.items()})
+        if args.no_daemon:
+            await stop.wait()
         while not stop.is_set():
             try:
                 why = await subscribe(
@@ -155,11 +189,14 @@ async def run(args: argparse.Namespace, log: Any) -> int:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), 1.0)
     finally:
+        if can_input is not None:
+            can_input.close()
         if writer is not None:
             writer.close()
         if server is not None:
             server.stop()
-        log.info("viz_stopped", samples=publisher.published)
+        can = {} if can_input is None else {"can_frames": can_input.received}
+        log.info("viz_stopped", samples=publisher.published, **can)
     return EXIT_OK
 
 
@@ -172,6 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.1 <= args.rate <= 50.0 or not 1 <= args.queue <= 256:
         print("orion-viz: error: --rate must be in [0.1, 50], --queue in [1, 256]", file=sys.stderr)
         return EXIT_USAGE
+    if args.no_daemon and not args.can:
+        print("orion-viz: error: --no-daemon needs --can (nothing to show)", file=sys.stderr)
+        return EXIT_USAGE
+    if (args.channel_map or args.interface) and not args.can:
+        print("orion-viz: error: --channel-map and --interface need --can", file=sys.stderr)
+        return EXIT_USAGE
     if args.no_server and args.mcap is None:
         print("orion-viz: error: --no-server needs --mcap (nothing to do)", file=sys.stderr)
         return EXIT_USAGE
@@ -181,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"orion-viz: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except BusError as exc:
+        print(f"orion-viz: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except KeyboardInterrupt:
         return EXIT_OK
 

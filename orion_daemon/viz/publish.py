@@ -13,7 +13,11 @@ Topics (Foxglove's well-known protobuf schemas where one fits, else JSON):
   fault bits, input ages, tip deviation from the held point, predictor
   residuals, blend, saturation, task timing, samples dropped;
 * ``/log`` (``foxglove.Log``): the daemon's events (mode changes, status bits,
-  rejections).
+  rejections);
+* ``/can/<bus>/<FRAME_NAME>`` (JSON, schema ``orion.CanFrame``), with
+  ``orion-viz --can``: every frame on the buses, its DBC signals decoded
+  (``/can/<bus>/unknown``: IDs the DBC does not bind, as raw bytes), stamped
+  with its receive time (:mod:`orion_daemon.viz.can_input`).
 
 Message timestamps are the daemon's clock plus one offset fixed at the first
 sample (``time_offset_s``; by default it maps the first sample to the wall
@@ -44,6 +48,9 @@ from foxglove.messages import (
     Vector3,
 )
 
+from orion_daemon.can.codec import Codec
+from orion_daemon.can.logfile import RawFrame
+from orion_daemon.can.signals import frame_signals
 from orion_daemon.viz.geometry import POSE_AXES, ArmChain, Transform, cylinder_between, view
 
 MODE_CODES = {"bypass": 0, "compensated": 1, "hold": 2, "fault": 3}
@@ -83,6 +90,21 @@ STATE_SCHEMA: dict[str, Any] = {
 }
 
 
+CAN_FRAME_SCHEMA: dict[str, Any] = {
+    "title": "orion.CanFrame",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "receive time, s (SocketCAN: the kernel's)"},
+        "bus": {"type": "string"},
+        "id": {"type": "string", "description": "frame ID, hex"},
+        "name": {"type": ["string", "null"], "description": "DBC message (null: unknown ID)"},
+        "crc_ok": {"type": ["boolean", "null"]},
+        "signals": {"type": "object", "description": "DBC signals, DBC units"},
+        "data": {"type": "string", "description": "payload, hex"},
+    },
+}
+
+
 def _num(x: Any) -> float | None:
     return float(x) if isinstance(x, int | float) and math.isfinite(x) else None
 
@@ -100,7 +122,11 @@ class Publisher:
     """Turns telemetry samples into messages on ``context``'s channels."""
 
     def __init__(
-        self, chain: ArmChain, context: foxglove.Context, time_offset_s: float | None = None
+        self,
+        chain: ArmChain,
+        context: foxglove.Context,
+        time_offset_s: float | None = None,
+        codec: Codec | None = None,
     ) -> None:
         self.chain = chain
         self.context = context
@@ -112,6 +138,9 @@ class Publisher:
         self.log = LogChannel("/log", context=context)
         self._scene_t: float | None = None
         self.published = 0
+        self.codec = codec  # decodes CAN frames (publish_frame); None: raw bytes only
+        self._can: dict[str, foxglove.Channel] = {}
+        self.frames_published = 0
 
     def _time_ns(self, t: float) -> int:
         if self.time_offset_s is None:
@@ -145,6 +174,30 @@ class Publisher:
                 log_time=ns,
             )
         self.published += 1
+
+    def publish_frame(self, bus: str, frame: RawFrame) -> None:
+        """One received CAN frame (``orion-viz --can``), decoded with :attr:`codec`."""
+        decoded = (
+            None if self.codec is None else frame_signals(self.codec, frame.frame_id, frame.data)
+        )
+        topic = f"/can/{bus}/{'unknown' if decoded is None else decoded.name}"
+        channel = self._can.get(topic)
+        if channel is None:
+            channel = foxglove.Channel(topic, schema=CAN_FRAME_SCHEMA, context=self.context)
+            self._can[topic] = channel
+        channel.log(
+            {
+                "t": frame.t,
+                "bus": bus,
+                "id": f"{frame.frame_id:#05x}",
+                "name": None if decoded is None else decoded.name,
+                "crc_ok": None if decoded is None else decoded.crc_ok,
+                "signals": {} if decoded is None else decoded.values,
+                "data": frame.data.hex(),
+            },
+            log_time=round(frame.t * 1e9),
+        )
+        self.frames_published += 1
 
     @staticmethod
     def _tf(t: Transform, stamp: Timestamp) -> FrameTransform:
