@@ -86,8 +86,11 @@ def test_can_input_publishes_every_frame_decoded_and_sends_nothing(tmp_path: Pat
     fb = by_topic["/can/arm/ARM_FB_A"]
     good = [f for f in fb if f["crc_ok"]]
     broken = [f for f in fb if not f["crc_ok"]]
-    # each period sends one good and one broken ARM_FB_A: the viewer shows both
-    assert len(good) == len(broken) > 0
+    # each period sends one good and one broken ARM_FB_A: the viewer shows both. The
+    # sender runs on while the viewer opens and closes its buses, so its first and its
+    # last period may each be cut between the two (broken first, good last).
+    assert len(good) > 10
+    assert len(good) - len(broken) in (-1, 0, 1)
     for f in good:
         signals = f["signals"]
         assert isinstance(signals, dict)

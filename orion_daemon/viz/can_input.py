@@ -41,4 +41,11 @@ class CanInput:
         self._tap.start(loop)
 
     def close(self) -> None:
+        """Stop receiving, publish what the buses still hold, then close them.
+
+        Every frame the kernel queued for the viewer before the stop is published:
+        a recording ends with the last frame on the bus, not a few frames short.
+        """
+        self._tap.close_receivers()
+        self._tap.pump()
         self._tap.close()
