@@ -191,6 +191,21 @@ class FrameSpec:
     reserved: tuple[str, ...] = ()  # DBC signals no role value fills: encoded as 0
     crc_seed: int = 0xFF  # CRC register after the frame ID bytes
 
+    def crc_ok(self, data: bytes | bytearray) -> bool:
+        """The payload's last byte is the CRC of the others (ID-seeded); length unchecked."""
+        return bool(crc_update(data[:CRC_BYTE], self.crc_seed) ^ 0xFF == data[CRC_BYTE])
+
+    def raw_signals(self, data: bytes | bytearray) -> dict[str, Any]:
+        """Every DBC signal in DBC units, unchecked; raises what cantools raises.
+
+        The fast layout where it binds and ``data`` has the frame's length,
+        else cantools' own decoder.
+        """
+        if self.layout is not None and len(data) == self.length:
+            return self.layout.decode(data)
+        raw: dict[str, Any] = self.message.decode(bytes(data), decode_choices=False, scaling=True)
+        return raw
+
 
 class Codec:
     """Frame roles bound to a DBC; pure encode, checked decode."""
@@ -289,13 +304,10 @@ class Codec:
             return Rejected(
                 Reason.BAD_LENGTH, frame_id, f"{spec.name}: {len(data)} bytes, want {spec.length}"
             )
-        if crc_update(data[:CRC_BYTE], spec.crc_seed) ^ 0xFF != data[CRC_BYTE]:
+        if not spec.crc_ok(data):
             return Rejected(Reason.BAD_CRC, frame_id, f"{spec.name}: CRC mismatch")
         try:
-            if spec.layout is not None:
-                raw = spec.layout.decode(data)
-            else:
-                raw = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+            raw = spec.raw_signals(data)
         except Exception as exc:  # cantools' decode errors are not one type
             return Rejected(Reason.DECODE_ERROR, frame_id, f"{spec.name}: {exc}")
         counter = int(raw["Counter"])

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from orion_daemon.can.codec import CRC_BYTE, Codec
-from orion_daemon.can.crc import crc_update
+from orion_daemon.can.codec import Codec
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,15 +32,9 @@ def frame_signals(codec: Codec, frame_id: int, data: bytes | bytearray) -> Frame
     spec = codec.by_id.get(frame_id)
     if spec is None:
         return None
-    crc_ok = len(data) == spec.length and (
-        crc_update(data[:CRC_BYTE], spec.crc_seed) ^ 0xFF == data[CRC_BYTE]
-    )
+    crc_ok = len(data) == spec.length and spec.crc_ok(data)
     try:
-        raw = (
-            spec.layout.decode(data)
-            if spec.layout is not None and len(data) == spec.length
-            else spec.message.decode(bytes(data), decode_choices=False, scaling=True)
-        )
+        raw = spec.raw_signals(data)
     except Exception:  # cantools' decode errors are not one type
         return FrameSignals(spec.name, spec.role, {}, False)
     return FrameSignals(spec.name, spec.role, {k: float(v) for k, v in raw.items()}, crc_ok)

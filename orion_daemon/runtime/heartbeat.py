@@ -158,14 +158,16 @@ class Heartbeat:
         Checked here as well as in :meth:`margin_tick`: the status tick that
         follows a release must not send the margin the next margin tick drops.
         """
-        if not self.controller.engaged or self.output.command_q is None:
-            return None
-        return self._margin.margin
+        return None if self._held_q() is None else self._margin.margin
+
+    def _held_q(self) -> list[float] | None:
+        """The commanded joints while holding the tool (the margin's start), else None."""
+        return self.output.command_q if self.controller.engaged else None
 
     def margin_tick(self, now: float) -> None:
         """One slice of the margin walk while holding the tool; otherwise drop the margin."""
-        command_q = self.output.command_q
-        if self.controller.engaged and command_q is not None:
+        command_q = self._held_q()
+        if command_q is not None:
             self._margin.advance(command_q, MARGIN_STEPS_PER_TICK)
         elif not self._margin.empty:
             self._margin.reset()

@@ -207,8 +207,8 @@ class StationKeeper:
             a *= p.max_accel_mps2 / acc
         self._hist.append((self._k, self._o.copy(), self._v.copy(), a))
         if self._k % TRACE_EVERY == 0:
-            o, st = self._o, self._s
-            ox, oy, oz, sx, sy, sz = (float(v) for v in (*o[:3], *st[:3]))
+            ox, oy, oz = map(float, self._o)
+            sx, sy, sz = map(float, self._s)
             self.trace.append((t, ox, oy, oz, sx, sy, sz))
         h = p.step_s
         self._o = self._o + self._v * h + 0.5 * a * h * h

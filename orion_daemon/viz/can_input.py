@@ -28,8 +28,7 @@ class CanInput:
         on_frame: Callable[[str, RawFrame], None],
         log: Any,
     ) -> None:
-        self.buses = dict(buses)
-        self._tap = BusTap(self.buses, on_frame, log=log)
+        self._tap = BusTap(buses, on_frame, log=log)
 
     @property
     def received(self) -> dict[str, int]:

@@ -140,7 +140,6 @@ class Publisher:
         self.published = 0
         self.codec = codec  # decodes CAN frames (publish_frame); None: raw bytes only
         self._can: dict[str, foxglove.Channel] = {}
-        self.frames_published = 0
 
     def _time_ns(self, t: float) -> int:
         if self.time_offset_s is None:
@@ -197,7 +196,6 @@ class Publisher:
             },
             log_time=round(frame.t * 1e9),
         )
-        self.frames_published += 1
 
     @staticmethod
     def _tf(t: Transform, stamp: Timestamp) -> FrameTransform:
