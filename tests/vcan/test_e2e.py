@@ -256,10 +256,16 @@ class FilteredCandump(CandumpRecorder):
             if f.frame_id in ids and (channel is None or f.channel == channel)
         ]
 
-    def wait(self, match: Callable[[Frame], bool], timeout: float, what: str) -> Frame:
-        """The first recorded frame ``match`` accepts, polling up to ``timeout`` seconds."""
+    def wait(
+        self, match: Callable[[Frame], bool], timeout: float, what: str, *, start: int = 0
+    ) -> Frame:
+        """The first recorded frame ``match`` accepts, polling up to ``timeout`` seconds.
+
+        ``start``: frames recorded before that index (``len(frames())`` at some earlier
+        moment) are not looked at, so a frame from before a request cannot answer it.
+        """
         deadline = time.monotonic() + timeout
-        checked = 0
+        checked = start
         while True:
             frames = self.frames()
             for frame in frames[checked:]:
@@ -805,10 +811,13 @@ def test_cli_switches_modes_visible_on_the_bus(with_sim: Rig, capture: CaptureFa
     ]
     for name, mode, printed in steps:
         asked = time.monotonic()
+        # The last step returns to bypass, which the first heartbeats already showed:
+        # only frames recorded after the request may answer it.
+        mark = len(recorder.frames())
         output = rig.request_mode(name)
         assert printed in output, output
-        recorder.wait(command_in(mode), 30, f"command frame in {name}")
-        recorder.wait(status_in(mode), 30, f"heartbeat in {name}")
+        recorder.wait(command_in(mode), 30, f"command frame in {name}", start=mark)
+        recorder.wait(status_in(mode), 30, f"heartbeat in {name}", start=mark)
         print(f"orionctl mode {name}: on the bus {time.monotonic() - asked:.1f} s after asking")
     recorder.stop()
 

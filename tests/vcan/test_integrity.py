@@ -317,6 +317,14 @@ def max_step_vdt(ir: IntegrityRig, frames: Sequence[Frame]) -> float:
     return worst
 
 
+def stop_distance(v: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
+    """Per joint, the distance a jerk-limited stop from speed ``v`` (at zero acceleration)
+    covers: ``v·T/2`` over its duration ``T``, ``2·sqrt(v/j)`` where the acceleration
+    limit is not reached (``v ≤ a²/j``), else ``v/a + a/j``."""
+    duration = np.where(v <= amax**2 / jmax, 2 * np.sqrt(v / jmax), v / amax + amax / jmax)
+    return np.asarray(v * duration / 2)
+
+
 def step_bound_vdt(ir: IntegrityRig) -> float:
     """One tick of velocity limit plus the wire's quantum, on the slowest joint."""
     return 1.0 + Q_STEP / float((ir.vmax * ir.dt).min()) + 1e-9
@@ -620,6 +628,13 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
     first = next(i for i, (t, _) in enumerate(sets) if t >= last_pass)
     steps = np.abs(np.diff(q, axis=0))
     moving = int((steps[first:].max(axis=1) > Q_STEP + 1e-9).sum())
+    # A planned stop from the master's speed covers a distance; re-sending the last pose
+    # (a velocity step to zero) covers none. The master's speed: its last passthrough
+    # set's change over one master period (its pose is a function of the cycle index).
+    v_master = np.abs(q[first] - q[first - 1]) / rig.cfg.can.master.period_s
+    expected = stop_distance(v_master, ir.amax, ir.jmax)
+    j = int(np.argmax(expected))
+    travel_share = float(abs(q[-1][j] - q[first][j]) / expected[j])
     accel = np.abs(np.diff(q, n=2, axis=0))  # per set: |q[k+1] - 2 q[k] + q[k-1]|
     worst = max_step_vdt(ir, window)
     tail = stderr_tail(rig.daemon.stderr_path, stderr_before)
@@ -627,7 +642,9 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
     print(
         f"\nSIGTERM: exit {result.returncode} after {exit_s:.2f} s; {len(after)} command frames"
         f" after the signal, {moving} sets moving after the last passthrough; largest step"
-        f" {worst:.3f} v·dt; second difference in a·dt² at the stop's start"
+        f" {worst:.3f} v·dt; joint {j + 1} stopped in {travel_share:.2f} of the distance a"
+        f" planned stop from the master's speed takes; second difference in a·dt² at the"
+        f" stop's start"
         f" {np.round(accel[first - 1] / (ir.amax * ir.dt**2), 2)}, inside {np.round(inside, 2)};"
         f" stderr after the signal {len(tail)} bytes"
     )
@@ -637,6 +654,7 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
         last_command_s=round(after[-1].t - signalled_at, 3) if after else None,
         max_step_vdt=round(worst, 3),
         moving=moving,
+        travel_share=round(travel_share, 3),
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert tail == "", tail
@@ -644,7 +662,11 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
     # A planned stop: the command goes on moving and decelerates (not the last pose
     # re-sent: a velocity step to zero), with no position step, and ends at rest (its
     # last trajectory step within the wire's quantum; the final set is sent twice).
-    assert moving >= 2, (moving, q[first - 1 :])
+    # The daemon plans it from its own estimate of the master's speed (from receive
+    # times, which jitter in the guest: in a tier run the stop covered 0.6 of the
+    # distance, in one set a tick over the wire's quantum, where counting such sets
+    # had assumed two): a third of the distance tells a planned stop from the step to 0.
+    assert travel_share >= 1 / 3, (travel_share, j, expected, q[first - 1 :])
     assert worst <= step_bound_vdt(ir), worst
     assert (steps[-2] <= Q_STEP + 1e-9).all(), q[-3:]
     assert exit_s <= EXIT_LIMIT_S + GUEST_EXIT_SLACK_S
