@@ -37,6 +37,7 @@ from orion_daemon.can.codec import Codec
 from orion_daemon.config.load import load_config
 from orion_daemon.core.modes import Mode, Status
 from orion_daemon.core.records import CommandHalf
+from orion_daemon.motion.stopping import stopping_distance
 
 from .test_e2e import (
     ARM,
@@ -315,14 +316,6 @@ def max_step_vdt(ir: IntegrityRig, frames: Sequence[Frame]) -> float:
             step = np.abs(np.array(cur.q) - np.array(prev.q))
             worst = max(worst, float((step / (ir.vmax[first : first + 3] * ir.dt)).max()))
     return worst
-
-
-def stop_distance(v: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
-    """Per joint, the distance a jerk-limited stop from speed ``v`` (at zero acceleration)
-    covers: ``v·T/2`` over its duration ``T``, ``2·sqrt(v/j)`` where the acceleration
-    limit is not reached (``v ≤ a²/j``), else ``v/a + a/j``."""
-    duration = np.where(v <= amax**2 / jmax, 2 * np.sqrt(v / jmax), v / amax + amax / jmax)
-    return np.asarray(v * duration / 2)
 
 
 def step_bound_vdt(ir: IntegrityRig) -> float:
@@ -632,7 +625,9 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
     # (a velocity step to zero) covers none. The master's speed: its last passthrough
     # set's change over one master period (its pose is a function of the cycle index).
     v_master = np.abs(q[first] - q[first - 1]) / rig.cfg.can.master.period_s
-    expected = stop_distance(v_master, ir.amax, ir.jmax)
+    expected = np.array(
+        [stopping_distance(*vaj) for vaj in zip(v_master, ir.amax, ir.jmax, strict=True)]
+    )
     j = int(np.argmax(expected))
     travel_share = float(abs(q[-1][j] - q[first][j]) / expected[j])
     accel = np.abs(np.diff(q, n=2, axis=0))  # per set: |q[k+1] - 2 q[k] + q[k-1]|
@@ -662,10 +657,9 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
     # A planned stop: the command goes on moving and decelerates (not the last pose
     # re-sent: a velocity step to zero), with no position step, and ends at rest (its
     # last trajectory step within the wire's quantum; the final set is sent twice).
-    # The daemon plans it from its own estimate of the master's speed (from receive
-    # times, which jitter in the guest: in a tier run the stop covered 0.6 of the
-    # distance, in one set a tick over the wire's quantum, where counting such sets
-    # had assumed two): a third of the distance tells a planned stop from the step to 0.
+    # The daemon plans the stop from its own estimate of the master's speed, taken from
+    # receive times, which jitter in the guest: in one tier run the stop covered 0.6 of
+    # the distance. A third of it tells a planned stop from the step to zero (0).
     assert travel_share >= 1 / 3, (travel_share, j, expected, q[first - 1 :])
     assert worst <= step_bound_vdt(ir), worst
     assert (steps[-2] <= Q_STEP + 1e-9).all(), q[-3:]
