@@ -323,11 +323,10 @@ def step_bound_vdt(ir: IntegrityRig) -> float:
     return 1.0 + Q_STEP / float((ir.vmax * ir.dt).min()) + 1e-9
 
 
-def stuck_run(frames: Sequence[Frame], frame_id: int) -> tuple[float, float]:
-    """(first, next) kernel times of the longest run of bit-identical frames of one ID:
-    the stuck sender's last live frame (it repeats that one) and its first frame after.
-
-    A live sender never repeats a payload back to back (its counter moves on)."""
+def _repeat_run(frames: Sequence[Frame], frame_id: int) -> list[Frame]:
+    """The longest run of bit-identical frames of one ID and the frame after it: the
+    stuck sender's last live frame (it repeats that one), its repeats, its first frame
+    after. A live sender never repeats a payload back to back (its counter moves on)."""
     own = [f for f in frames if f.frame_id == frame_id]
     best: tuple[int, int] = (0, 0)
     start = 0
@@ -339,7 +338,25 @@ def stuck_run(frames: Sequence[Frame], frame_id: int) -> tuple[float, float]:
     first, end = best
     assert end - first >= 2, f"no repeated {frame_id:#05x} frame"
     assert end < len(own), f"{frame_id:#05x} never resumed"
-    return own[first].t, own[end].t
+    return own[first : end + 1]
+
+
+def stuck_run(frames: Sequence[Frame], frame_id: int) -> tuple[float, float]:
+    """(first, next) kernel times of the longest run of bit-identical frames of one ID."""
+    run = _repeat_run(frames, frame_id)
+    return run[0].t, run[-1].t
+
+
+def repeats_after_silence(
+    frames: Sequence[Frame], frame_id: int, silence_s: float, slack_s: float = 0.001
+) -> tuple[int, int]:
+    """(certain, possible) repeats of the stuck run that follow a silence of that ID
+    longer than ``silence_s``: there the counter check starts afresh (a restarted
+    sender) and takes the repeat. Gaps within ``slack_s`` of it count as possible."""
+    run = _repeat_run(frames, frame_id)[:-1]
+    gaps = [b.t - a.t for a, b in itertools.pairwise(run)]
+    certain = sum(g > silence_s + slack_s for g in gaps)
+    return certain, certain + sum(abs(g - silence_s) <= slack_s for g in gaps)
 
 
 def held_commands(
@@ -381,6 +398,11 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
     frames = arm_log.frames()
 
     runs = [stuck_run(frames, frame_id) for frame_id in ID_MASTER_ROLES]
+    # A repeat after a silence longer than the timeout passes the counter check as a
+    # restarted sender would: the test's own sender stalling in a slow guest does that.
+    after_silence = [repeats_after_silence(frames, i, ir.timeout) for i in ID_MASTER_ROLES]
+    taken_min = sum(c for c, _ in after_silence)
+    taken_max = sum(p for _, p in after_silence)
     # The stream is stale once its first frame is: from the earliest last live frame.
     last_live = min(first for first, _ in runs)
     first_resumed = min(end for _, end in runs)
@@ -402,7 +424,8 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
         f"\nstuck master: {repeats_total} repeats sent, {rise} rejected as counter_repeat;"
         f" MASTER_STALE {detect_s:.3f} s after the last live frame (timeout {ir.timeout} s +"
         f" tick {ir.dt} s); first heartbeats (s after it, faults) {early}; {len(beats)}"
-        f" heartbeats while stuck; sender late cycles {master.late_cycles}"
+        f" heartbeats while stuck; sender late cycles {master.late_cycles}; repeats after a"
+        f" silence over the timeout {taken_min}-{taken_max}"
     )
     record_figures(
         "stuck_master",
@@ -410,8 +433,13 @@ def test_stuck_master_goes_stale_within_its_timeout_and_the_commands_hold(
         max_step_vdt=round(worst, 3),
         repeats=repeats_total,
         rejected_repeats=rise,
+        repeats_after_silence=taken_max,
     )
-    assert rise == repeats_total, (rise, repeats_total)
+    assert repeats_total - taken_max <= rise <= repeats_total - taken_min, (
+        rise,
+        repeats_total,
+        after_silence,
+    )
     assert beats, "no heartbeat between the detection deadline and the master's return"
     assert all(f.faults & Status.MASTER_STALE for f in beats), early
     # The heartbeat comes every 1/status_hz: detected within timeout + tick, reported
