@@ -598,6 +598,46 @@ class ManagedProcess:
         return self._result()
 
 
+#: The shipped unit, whose real-time scheduling the tier gives every daemon it starts.
+UNIT = VCAN_DIR.parents[1] / "systemd" / "orion-daemon.service"
+UNIT_POLICIES = {"fifo": os.SCHED_FIFO, "rr": os.SCHED_RR, "other": os.SCHED_OTHER}
+
+
+def unit_scheduling() -> tuple[str, int]:
+    """``(policy, priority)`` from the unit's CPUSchedulingPolicy= and CPUSchedulingPriority=."""
+    values: dict[str, str] = {}
+    for line in UNIT.read_text().splitlines():
+        key, sep, value = line.strip().partition("=")
+        if sep and key in ("CPUSchedulingPolicy", "CPUSchedulingPriority"):
+            values[key] = value.strip()
+    policy = values.get("CPUSchedulingPolicy", "other")
+    if policy not in UNIT_POLICIES:
+        raise ValueError(f"{UNIT.name}: CPUSchedulingPolicy={policy} is not one of {UNIT_POLICIES}")
+    return policy, int(values.get("CPUSchedulingPriority", "0"))
+
+
+def schedule_like_the_unit(process: ManagedProcess) -> str:
+    """Give a started orion-daemon the scheduling the shipped unit gives it; say which.
+
+    systemd sets it before the daemon's ``exec``; here the test sets it on the running
+    process right after the start, while the daemon is still importing, and every thread
+    the daemon starts later inherits it. In production nothing else on the topside
+    computer runs above the daemon; in the tier the simulator, candump and the test run
+    at normal priority beside it, as the arm's controller, the vehicle and the recorders
+    of a real rig would run on their own hardware. Where the test may not set it (not
+    root, no CAP_SYS_NICE, or no real-time budget) the daemon stays at normal priority
+    and the returned text says so, for the test's report.
+    """
+    policy, priority = unit_scheduling()
+    try:
+        os.sched_setscheduler(process.pid, UNIT_POLICIES[policy], os.sched_param(priority))
+    except OSError as error:
+        return f"normal priority (the unit's {policy}:{priority} refused: {error})"
+    actual = os.sched_getscheduler(process.pid)
+    assert actual == UNIT_POLICIES[policy], (policy, actual)
+    return f"{policy}:{os.sched_getparam(process.pid).sched_priority}"
+
+
 class SpawnFactory(Protocol):
     def __call__(
         self,

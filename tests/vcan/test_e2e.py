@@ -50,6 +50,7 @@ from .conftest import (
     SpawnFactory,
     resolve_program,
     run_canutil,
+    schedule_like_the_unit,
     wait_until,
 )
 
@@ -123,6 +124,9 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: Hz in a slow guest). The margin walk is now a task of its own, one step a tick (0.22
 #: ms natively), here at 10 Hz, a fifth of the shipped 50: no tick is longer than 0.3 ms
 #: natively, and the daemon took 51 % of a vCPU, commands 19.9 of 20 Hz (23:14 run).
+#: Every daemon runs at the shipped unit's SCHED_FIFO 10 (schedule_like_the_unit): at
+#: normal priority a slow guest's command lateness p99 was a whole 50 ms period with 39
+#: overruns in 2982 ticks, on an equally slow one at the unit's 25 ms with 3 in 2905.
 TCG_GUEST = RateProfile(
     "tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0, status_hz=5.0, margin_hz=10.0
 )
@@ -379,6 +383,8 @@ class Rig:
     daemon: ManagedProcess
     sim: ManagedProcess | None = None
     processes: list[ManagedProcess] = field(default_factory=list)
+    #: The daemon's scheduling (:func:`schedule_like_the_unit`), for the reports.
+    scheduling: str = "normal priority"
 
     def orionctl(self, *args: str, timeout: float = ORIONCTL_TIMEOUT) -> CompletedText:
         return subprocess.run(
@@ -461,13 +467,15 @@ def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) ->
     rig = Rig(
         cfg, Codec.from_config(cfg), workdir, config_path, socket_path, daemon, processes=[daemon]
     )
+    rig.scheduling = schedule_like_the_unit(daemon)
     try:
         daemon.wait_for_output('"daemon_started"', timeout=START_TIMEOUT, stream="stderr")
         print(
             f"\norion-daemon up in {time.monotonic() - started:.1f} s; rate profile"
             f" {PROFILE.name}: commands {PROFILE.command_hz:g} Hz, compensation"
             f" {PROFILE.compensation_hz:g} Hz, predictor {PROFILE.predictor_hz:g} Hz,"
-            f" master and feedback every {1000 * PROFILE.input_period_s:g} ms"
+            f" master and feedback every {1000 * PROFILE.input_period_s:g} ms; daemon at"
+            f" {rig.scheduling}"
         )
         yield rig
     finally:
@@ -1005,6 +1013,7 @@ def test_compensated_tool_holds_still_in_the_world(
         max_cm=[round(100 * float(v), 3) for v in peak],
         uncompensated_rms_cm=[round(100 * float(v), 3) for v in rms_moved],
         cpu=load,
+        daemon_scheduling=rig.scheduling,
         # The daemon's own account of each task (since start): where its time goes.
         tasks={
             name: {

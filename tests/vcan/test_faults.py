@@ -42,7 +42,13 @@ from orion_daemon.config.model import Config
 from orion_daemon.core.modes import Mode
 from orion_daemon.core.records import CommandHalf
 
-from .conftest import ManagedProcess, SpawnFactory, resolve_program, wait_until
+from .conftest import (
+    ManagedProcess,
+    SpawnFactory,
+    resolve_program,
+    schedule_like_the_unit,
+    wait_until,
+)
 from .test_e2e import (
     ARM,
     CHANNEL_MAP,
@@ -425,6 +431,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
         lifetime=300,
         cwd=REPO,
     )
+    scheduling = schedule_like_the_unit(daemon)
     daemon.wait_for_output('"daemon_started"', timeout=START_TIMEOUT, stream="stderr")
     times = {"daemon_up_s": time.monotonic() - started}
     wait_until(sock.exists, 30, what=f"the control socket {sock}")
@@ -449,7 +456,7 @@ def test_link_down_and_up_sets_and_clears_bus_error_once_without_a_traceback(
     events = [json.loads(line) for line in result.stderr.splitlines()]  # every line is JSON
     bus_events = [e for e in events if e["event"] in BUS_EVENTS]
     figures = figures_of(outages, events, master, times)
-    print(f"\nlink down/up ({PROFILE.name}): {json.dumps(figures)}")
+    print(f"\nlink down/up ({PROFILE.name}, daemon at {scheduling}): {json.dumps(figures)}")
     record_figures("link_down_up", **figures)
 
     assert result.returncode == 0, result.stderr[-3000:]

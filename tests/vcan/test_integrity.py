@@ -39,6 +39,7 @@ from orion_daemon.core.modes import Mode, Status
 from orion_daemon.core.records import CommandHalf
 from orion_daemon.motion.stopping import stopping_distance
 
+from .conftest import schedule_like_the_unit
 from .test_e2e import (
     ARM,
     DBC,
@@ -209,6 +210,7 @@ def integrity(
     args = daemon_args(config_path, socket_path, "--log-level", "warning")
     daemon = start_process(workdir, "orion-daemon", *args)
     rig = Rig(cfg, codec, workdir, config_path, socket_path, daemon, processes=[daemon])
+    rig.scheduling = schedule_like_the_unit(daemon)
     beats = FilteredCandump({ARM: ((ID_STATUS, 0x7FF),)}, workdir / "start.log", lifetime=300)
     try:
         master.start()
@@ -218,7 +220,7 @@ def integrity(
         print(
             f"\norion-daemon up in {time.monotonic() - started:.1f} s; profile {PROFILE.name}:"
             f" commands {cfg.tasks.command_hz:g} Hz, master every {cfg.can.master.period_s} s,"
-            f" timeout {cfg.can.master.timeout_s} s"
+            f" timeout {cfg.can.master.timeout_s} s; daemon at {rig.scheduling}"
         )
         yield IntegrityRig(
             rig,
