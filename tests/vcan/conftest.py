@@ -622,17 +622,39 @@ def schedule_like_the_unit(process: ManagedProcess) -> str:
     systemd sets it before the daemon's ``exec``; here the test sets it on the running
     process right after the start, while the daemon is still importing, and every thread
     the daemon starts later inherits it. In production nothing else on the topside
-    computer runs above the daemon; in the tier the simulator, candump and the test run
-    at normal priority beside it, as the arm's controller, the vehicle and the recorders
-    of a real rig would run on their own hardware. Where the test may not set it (not
-    root, no CAP_SYS_NICE, or no real-time budget) the daemon stays at normal priority
-    and the returned text says so, for the test's report.
+    computer runs above the daemon. Where the test may not set it (not root, no
+    CAP_SYS_NICE, or no real-time budget) the daemon stays at normal priority and the
+    returned text says so, for the test's report.
     """
     policy, priority = unit_scheduling()
+    return _set_scheduling(process, policy, priority)
+
+
+def schedule_like_an_arm_controller(process: ManagedProcess) -> str:
+    """Give a started orion-sim real-time scheduling one step below the daemon's; say which.
+
+    The simulator stands in for the arm's controller and the vehicle's navigation, which
+    on a rig run on their own hardware and apply a command as it arrives. In the tier's
+    guest they share two emulated vCPUs with the daemon, three candumps and the test; at
+    normal priority the simulator's receive fell behind whenever the real-time daemon
+    ran, and the arm applied commands up to 0.87 s after they were on the bus (p90
+    0.61 s, against 22 ms median / 83 ms max in a run that passed): that lag, not the
+    compensation, was the z error of the red compensated runs. One step below the
+    unit's priority the daemon still always comes first; candump and the test stay at
+    normal priority. Where it may not be set the simulator stays at normal priority and
+    the returned text says so.
+    """
+    policy, priority = unit_scheduling()
+    if policy == "other":
+        return "normal priority (the unit sets no real-time policy)"
+    return _set_scheduling(process, policy, priority - 1)
+
+
+def _set_scheduling(process: ManagedProcess, policy: str, priority: int) -> str:
     try:
         os.sched_setscheduler(process.pid, UNIT_POLICIES[policy], os.sched_param(priority))
     except OSError as error:
-        return f"normal priority (the unit's {policy}:{priority} refused: {error})"
+        return f"normal priority ({policy}:{priority} refused: {error})"
     actual = os.sched_getscheduler(process.pid)
     assert actual == UNIT_POLICIES[policy], (policy, actual)
     return f"{policy}:{os.sched_getparam(process.pid).sched_priority}"

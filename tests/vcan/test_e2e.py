@@ -50,6 +50,7 @@ from .conftest import (
     SpawnFactory,
     resolve_program,
     run_canutil,
+    schedule_like_an_arm_controller,
     schedule_like_the_unit,
     wait_until,
 )
@@ -385,6 +386,8 @@ class Rig:
     processes: list[ManagedProcess] = field(default_factory=list)
     #: The daemon's scheduling (:func:`schedule_like_the_unit`), for the reports.
     scheduling: str = "normal priority"
+    #: The simulator's (:func:`schedule_like_an_arm_controller`).
+    sim_scheduling: str = "normal priority"
 
     def orionctl(self, *args: str, timeout: float = ORIONCTL_TIMEOUT) -> CompletedText:
         return subprocess.run(
@@ -525,6 +528,7 @@ def with_sim(rig: Rig) -> Rig:
             f"{PROFILE.truth_hz:g}",
         )
         rig.processes.append(rig.sim)
+        rig.sim_scheduling = schedule_like_an_arm_controller(rig.sim)
     return rig
 
 
@@ -970,7 +974,7 @@ def test_compensated_tool_holds_still_in_the_world(
         f" Hz, commands {len(commands) / COMP_WINDOW_S:.0f} Hz, nav fixes"
         f" {fixes / COMP_WINDOW_S:.1f} Hz, heartbeats {len(beats)}, faults in heartbeats"
         f" {dict(faults)}; joint travel rad {np.round(travel, 3)}; CPU {load}"
-        f"\nsimulator: {sim_progress(rig)}"
+        f"\nsimulator at {rig.sim_scheduling}: {sim_progress(rig)}"
     )
     assert all(f.crc_ok for f in commands)
     assert all(f.mode == Mode.COMPENSATED for f in commands), "left compensated mode"
@@ -1014,6 +1018,7 @@ def test_compensated_tool_holds_still_in_the_world(
         uncompensated_rms_cm=[round(100 * float(v), 3) for v in rms_moved],
         cpu=load,
         daemon_scheduling=rig.scheduling,
+        sim_scheduling=rig.sim_scheduling,
         # The daemon's own account of each task (since start): where its time goes.
         tasks={
             name: {
