@@ -638,11 +638,11 @@ def schedule_like_an_arm_controller(process: ManagedProcess) -> str:
     guest they share two emulated vCPUs with the daemon, three candumps and the test; at
     normal priority the simulator's receive fell behind whenever the real-time daemon
     ran, and the arm applied commands up to 0.87 s after they were on the bus (p90
-    0.61 s, against 22 ms median / 83 ms max in a run that passed): that lag, not the
-    compensation, was the z error of the red compensated runs. One step below the
-    unit's priority the daemon still always comes first; candump and the test stay at
-    normal priority. Where it may not be set the simulator stays at normal priority and
-    the returned text says so.
+    0.61 s, against p50 22 ms and max 83 ms in a run where it kept up): that lag, not
+    the compensation, made the red compensated runs it was measured in
+    (docs/vcan-tier.md). One step below the unit's priority the daemon still always
+    comes first; candump and the test stay at normal priority. Where it may not be set
+    the simulator stays at normal priority and the returned text says so.
     """
     policy, priority = unit_scheduling()
     if policy == "other":
