@@ -8,13 +8,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import can
+import numpy as np
 import pytest
 
+from orion_daemon.can.codec import Codec
 from orion_daemon.can.crc import crc8
 from orion_daemon.core.modes import Mode, Status
-from orion_daemon.core.records import CommandAux, CommandHalf, StatusRecord
-from orion_daemon.runtime.clock import MonotonicClock
+from orion_daemon.core.records import CommandAux, CommandHalf, MasterArmHalf, StatusRecord
+from orion_daemon.runtime.clock import MonotonicClock, VirtualClock
 from orion_daemon.runtime.daemon import Daemon
+from orion_daemon.runtime.inputs import Inputs
 from tests.harness import Harness, Peer, load_test_config, virtual_buses
 
 Q_STEP = 0.0002  # joint resolution on the wire
@@ -248,3 +251,28 @@ def test_task_histograms_are_plain_json() -> None:
     assert summary["histogram_us"] == [[3.2, 1], [5.0, 2], [100.0, 1], [20000000.0, 1]]
     assert summary["p50_us"] == 5.0
     assert sum(c for _, c in summary["histogram_us"]) == summary["n"] == 5
+
+
+def test_master_velocity_does_not_follow_the_receive_jitter() -> None:
+    """The master's speed (bypass joins, planned stops) from whole sender periods.
+
+    The master samples one pose per period; its frames arrive on time, late by up to
+    half a period, back to back after a late one, or two periods apart after a lost
+    one. Each estimate is the master's true speed; dividing by the raw receive
+    interval gives 1/1.45 of it for the late frame.
+    """
+    cfg = load_test_config()
+    inputs = Inputs(cfg, Codec.from_config(cfg), VirtualClock())
+    period = cfg.can.master.period_s
+    q0 = np.array([(j.min + j.max) / 2 for j in cfg.arm.joints])
+    speed = np.array([0.05, -0.04, 0.03, 0.02, -0.01, 0.015])
+    assert (np.abs(speed) < [j.velocity for j in cfg.arm.joints]).all()
+    # (sender cycle, receive delay in periods)
+    arrivals = [(0, 0.0), (1, 0.0), (2, 0.45), (3, 0.0), (4, 0.05), (6, 0.0), (7, -0.3)]
+    for k, late in arrivals:
+        t = (k + late) * period
+        q = q0 + speed * k * period
+        inputs.accept(MasterArmHalf(t, 0, (q[0], q[1], q[2])))
+        inputs.accept(MasterArmHalf(t, 3, (q[3], q[4], q[5])))
+        if k > 0:
+            np.testing.assert_allclose(inputs.master_vel, speed, rtol=1e-9, err_msg=f"cycle {k}")

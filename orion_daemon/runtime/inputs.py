@@ -170,11 +170,23 @@ class Inputs:
         )
 
     def _note_master_velocity(self, t: float) -> None:
+        """The master's joint velocity from two successive MASTER_ARM_B frames.
+
+        The master samples its pose once per ``period_s``, and its alive counter
+        admits no gap between accepted frames, so successive frames are whole
+        periods apart at the sender. The receive-time interval is only rounded to
+        whole periods (at least one): a frame received late, or a late one followed
+        by the next back to back, jitters the receive times by up to half a period
+        without changing the estimate (dividing by the raw interval read a frame
+        received late as a slower master, and the next one as a faster one).
+        """
         q = self.master_vector()
         if q is None:
             return
-        if self._master_prev is not None and t > self._master_prev[0]:
-            v = (q - self._master_prev[1]) / (t - self._master_prev[0])
+        if self._master_prev is not None:
+            period = self.streams["master"].period_s
+            periods = max(1, round((t - self._master_prev[0]) / period))
+            v = (q - self._master_prev[1]) / (periods * period)
             vmax = np.array([lim.velocity for lim in self.limits])
             self.master_vel = np.clip(v, -vmax, vmax)
         self._master_prev = (t, q)
