@@ -687,9 +687,10 @@ def test_sigterm_while_commanding_is_a_planned_stop_and_a_quiet_exit_0(
     # A planned stop: the command goes on moving and decelerates (not the last pose
     # re-sent: a velocity step to zero), with no position step, and ends at rest (its
     # last trajectory step within the wire's quantum; the final set is sent twice).
-    # The daemon plans the stop from its own estimate of the master's speed, taken from
-    # receive times, which jitter in the guest: in one tier run the stop covered 0.6 of
-    # the distance. A third of it tells a planned stop from the step to zero (0).
+    # The daemon plans the stop from its own estimate of the master's speed (two frames'
+    # change over their receive interval rounded to whole master periods); the stop
+    # covered 0.59-1.04 of the distance in the tier runs, and 0.20 once before the
+    # rounding. A third of it tells a planned stop from the step to zero (0).
     assert travel_share >= 1 / 3, (travel_share, j, expected, q[first - 1 :])
     assert worst <= step_bound_vdt(ir), worst
     assert (steps[-2] <= Q_STEP + 1e-9).all(), q[-3:]
