@@ -127,7 +127,12 @@ class KalmanParams(_Prediction):
     noise_alpha: float = 0.05
     noise_clip_chi2: float = 9.0
     noise_range: float = 30.0
-    #: After this many consecutive gated fixes on an axis, accept and move it there.
+    #: harmonic: the most a vehicle accelerates, m/s² and rad/s²: bounds the
+    #: centre's distance from the position (``|w·(c − p)|``), so a filter thrown
+    #: off by a bad start cannot predict swings of metres.
+    max_accel_translation: float = 1.0
+    max_accel_rotation: float = 1.0
+    #: After this many consecutive gated fixes on an axis, the axis starts over at the fix.
     max_consecutive_outliers: int = 5
     #: Restart an axis whose previous fix is older than this (a lost fix or two
     #: at 1 Hz is not a gap: the covariance grows with the interval anyway).
@@ -186,6 +191,10 @@ class KalmanParams(_Prediction):
             raise Invalid("noise_clip_chi2", self.noise_clip_chi2, "a chi-square value >= 1")
         if not self.noise_range >= 1.0:
             raise Invalid("noise_range", self.noise_range, "a factor >= 1")
+        check_positive(
+            "max_accel_translation", self.max_accel_translation, "an acceleration > 0 m/s²"
+        )
+        check_positive("max_accel_rotation", self.max_accel_rotation, "an acceleration > 0 rad/s²")
         if self.max_consecutive_outliers < 1:
             raise Invalid("max_consecutive_outliers", self.max_consecutive_outliers, "an int >= 1")
         for key in (

@@ -82,9 +82,10 @@ class KalmanPredictor:
     Robustness: the normalised innovation ``y²/S`` of every measured axis is
     gated against ``gate_chi2``; if any axis fails, the whole sample is refused
     (a corrupt frame is rarely corrupt in one field only). After
-    ``max_consecutive_outliers`` refusals in a row an axis accepts the next
-    fix and moves its position there, keeping its motion (a real jump, e.g. a
-    navigation re-lock, must not lock the filter out forever). A sample older
+    ``max_consecutive_outliers`` refusals in a row an axis starts over at the
+    next fix, at rest (a real jump, e.g. a navigation re-lock, must not lock
+    the filter out forever; and fixes that agree with each other but not with
+    the filter say its motion is wrong, so it is not kept). A sample older
     than an axis' filter time is refused as out of order. An axis whose last
     fix is older than ``max_gap_s`` restarts from the new fix at rest (and
     needs ``min_fixes`` again before :attr:`ready`). Angles are filtered
@@ -130,8 +131,11 @@ class KalmanPredictor:
             else:
                 qa = p.q_accel_rotation if angle else p.q_accel_translation
                 qc = p.q_centre_rotation if angle else p.q_centre_translation
+                a_max = p.max_accel_rotation if angle else p.max_accel_translation
                 axes.append(
-                    HarmonicAxis(qa, qc, p.q_omega2, p.max_omega_radps**2, p.init_omega_radps**2)
+                    HarmonicAxis(
+                        qa, qc, p.q_omega2, p.max_omega_radps**2, p.init_omega_radps**2, a_max
+                    )
                 )
         return axes
 
@@ -243,11 +247,15 @@ class KalmanPredictor:
                 self._last_y[i] = math.nan
                 continue
             if gated:
-                # a run of outliers long enough to be believed: the position jumped
+                # A run of refusals long enough to be believed: the fixes agree
+                # with each other and not with the filter. Either the position
+                # jumped (a re-lock) or the filter has gone wrong (a bad start);
+                # its motion is not to be trusted in either case: start over
+                # at the fix (and count as not ready until min_fixes again).
                 st.reinitialised += 1
-                ax.x, ax.P = x, P
-                ax.shift(z, self._var_live[i])
-                ax.commit(t, ax.x, ax.P, fix=True)
+                ax.start(t, z, (self._var_live[i], *self._prior[i][1:]))
+                self._last_y[i] = math.nan
+                continue
             else:
                 x, P = correct(x, P, 0, y, s)
                 ax.commit(t, x, P, fix=True)

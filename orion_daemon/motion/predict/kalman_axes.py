@@ -167,14 +167,21 @@ class HarmonicAxis(AxisFilter):
     is allowed so that its estimate is not biased upwards by a clamp at 0.
     """
 
-    __slots__ = ("q_accel", "q_centre", "q_w", "w_init", "w_max")
+    __slots__ = ("a_max", "q_accel", "q_centre", "q_w", "w_init", "w_max")
 
     W_MIN = -0.05  # (rad/s)²: over 1 s, cosh√0.05 − 1 ≈ 2.5 %, a mild divergence
 
     def __init__(
-        self, q_accel: float, q_centre: float, q_w: float, w_max: float, w_init: float
+        self,
+        q_accel: float,
+        q_centre: float,
+        q_w: float,
+        w_max: float,
+        w_init: float,
+        a_max: float = math.inf,
     ) -> None:
         super().__init__(4)
+        self.a_max = a_max
         self.w_init = w_init
         self.q_accel = q_accel
         self.q_centre = q_centre
@@ -246,4 +253,16 @@ class HarmonicAxis(AxisFilter):
         self.P[0][0] = var_z
 
     def clamp(self) -> None:
-        self.x[3] = min(max(self.x[3], self.W_MIN), self.w_max)
+        """``w`` into its range; the centre no farther than the acceleration bound allows.
+
+        The model's acceleration is ``w·(c − p)``: a centre far from the
+        position at a high frequency is a vehicle accelerating beyond anything
+        it can (a filter thrown off by a bad start), and its 1 s prediction
+        would swing by metres. The centre is pulled in to ``a_max/w``.
+        """
+        w = min(max(self.x[3], self.W_MIN), self.w_max)
+        self.x[3] = w
+        if w > 0.0:
+            reach = self.a_max / w
+            p = self.x[0]
+            self.x[2] = min(max(self.x[2], p - reach), p + reach)
