@@ -237,6 +237,15 @@ class CompensationParams:
     feedforward: bool = True
     #: Damping of the Jacobian pseudo-inverse used for feed-forward.
     feedforward_damping: float = 1e-3
+    #: Navigation back within this time of its loss: the compensation returns
+    #: to the world reference it held before (gliding there, see
+    #: ``resume_speed_*``) instead of latching a new one where the vehicle has
+    #: drifted to. Longer gaps, or 0, latch anew (zero offset).
+    resume_s: float = 30.0
+    #: Speed of that glide back: the slower of the two sets its duration
+    #: (never shorter than ``fade_s``), m/s and rad/s.
+    resume_speed_m_s: float = 0.05
+    resume_speed_rad_s: float = 0.05
     #: Sliding window of the live predictor residual, s.
     residual_window_s: float = 10.0
     #: Per-axis trust in the prediction from its live residuals
@@ -245,6 +254,21 @@ class CompensationParams:
     #: R²: its prediction residual); below 2 it never does worse than no
     #: compensation when the error is independent of the motion. 0 disables.
     trust_margin: float = 1.5
+    #: Per world axis and for the orientation, how much of its compensation
+    #: the arm turns into stillness, measured live from its feedback
+    #: (:mod:`orion_daemon.motion.outcome`): a channel the arm cannot hold (a
+    #: sea faster than its joints) is scaled down towards ``outcome_floor``,
+    #: by the same break-even rule as ``trust_margin``, and the position is
+    #: scaled back while holding it costs more orientation than no
+    #: compensation would. 0 disables.
+    outcome_margin: float = 1.5
+    #: Sliding window of that measurement, s.
+    outcome_window_s: float = 20.0
+    #: Least share of the compensation kept on a channel (so that what it
+    #: achieves stays measurable), in (0, 1].
+    outcome_floor: float = 0.1
+    #: The outcome gains move by at most 1/outcome_fade_s per second.
+    outcome_fade_s: float = 5.0
     #: A new navigation fix moves the prediction at once; the change is blended
     #: in over this time (quintic, continuous in position and velocity) so the
     #: arm target has no steps at the navigation rate. 0 disables.
@@ -287,8 +311,18 @@ class CompensationParams:
         if not self.feedforward_damping >= 0.0:
             raise Invalid("feedforward_damping", self.feedforward_damping, "a value >= 0")
         check_positive("residual_window_s", self.residual_window_s, "a window > 0 s")
+        if not self.resume_s >= 0.0:
+            raise Invalid("resume_s", self.resume_s, "a time >= 0 s (0: off)")
+        check_positive("resume_speed_m_s", self.resume_speed_m_s, "a speed > 0 m/s")
+        check_positive("resume_speed_rad_s", self.resume_speed_rad_s, "a rate > 0 rad/s")
         if not 0.0 <= self.trust_margin < 2.0:
             raise Invalid("trust_margin", self.trust_margin, "a factor in [0, 2) (0: off)")
+        if not 0.0 <= self.outcome_margin < 2.0:
+            raise Invalid("outcome_margin", self.outcome_margin, "a factor in [0, 2) (0: off)")
+        check_positive("outcome_window_s", self.outcome_window_s, "a window > 0 s")
+        if not 0.0 < self.outcome_floor <= 1.0:
+            raise Invalid("outcome_floor", self.outcome_floor, "a share in (0, 1]")
+        check_positive("outcome_fade_s", self.outcome_fade_s, "a time > 0 s")
         if not self.prediction_smoothing_s >= 0.0:
             raise Invalid("prediction_smoothing_s", self.prediction_smoothing_s, "a time >= 0 s")
         if self.output not in ("ruckig", "proportional"):

@@ -158,6 +158,11 @@ class Compensator:
         """The latched ``worldMvehicle_0``, or None before the first latch."""
         return None if self._latched is None else pin.SE3(self._latched)
 
+    @property
+    def latched_arm(self) -> pin.SE3 | None:
+        """``worldMvehicle_0 · vehicleMarm`` (not a copy: a latch replaces it, never edits it)."""
+        return self._latched_arm
+
     def latch(self, worldMvehicle_0: pin.SE3) -> None:
         self._latched = pin.SE3(worldMvehicle_0)
         self._latched_arm = worldMvehicle_0 * self._vehicleMarm

@@ -42,6 +42,13 @@ from orion_daemon.motion.compensation import (
 )
 from orion_daemon.motion.kinematics import ArmKinematics, IkResult
 from orion_daemon.motion.linalg import FloatArray, damped_pinv_apply
+from orion_daemon.motion.outcome import (
+    OutcomeGain,
+    correction_sent,
+    rounded,
+    scale_goal,
+    twist_scale,
+)
 from orion_daemon.motion.predict import Prediction, Predictor, make_predictor
 from orion_daemon.motion.predict.base import wrap_angle
 from orion_daemon.motion.predict.scorer import ResidualScorer
@@ -95,6 +102,18 @@ class Blend:
         return self._to
 
 
+@dataclass(frozen=True, slots=True)
+class _Glide:
+    """The latch moving back to the world reference held before a navigation gap."""
+
+    start: pin.SE3  # worldMvehicle_0 on return (continuous with the target in use)
+    xi: FloatArray  # log6(start⁻¹ · reference latch)
+    anchor_start: tuple[float, ...]
+    anchor_end: tuple[float, ...]
+    t0: float
+    duration: float
+
+
 class Controller:
     """State and work of the compensated mode for one arm."""
 
@@ -116,6 +135,12 @@ class Controller:
         self.scorer = ResidualScorer(params.residual_window_s)
         self.gain = AxisGain(params.residual_window_s, params.trust_margin, params.fade_s)
         self._gained: pin.SE3 | None = None  # the trust-scaled prediction last used
+        self.outcome = OutcomeGain(
+            params.outcome_window_s,
+            params.outcome_margin,
+            params.outcome_floor,
+            params.outcome_fade_s,
+        )
         self.compensator = Compensator(vehicleMarm)
         self._vmax = np.array([lim.velocity for lim in limits])
         self.compensation_dt = compensation_dt
@@ -137,6 +162,10 @@ class Controller:
         self.blend = Blend(0.0)
         self.nav_ok = False
         self._frozen_pred: pin.SE3 | None = None
+        # Navigation gap: when it began, and the latch and trust anchor held before.
+        self._lost: tuple[float, pin.SE3, tuple[float, ...]] | None = None
+        self._glide: _Glide | None = None
+        self.resumed = 0
         self._hold_pose: pin.SE3 | None = None  # HOLD: the tool pose to keep
         self._q_seed: FloatArray | None = None
         self.engaged = False
@@ -158,14 +187,21 @@ class Controller:
         t_pred = now + self.predictor.lookahead_s
         before = self._published(t_pred) if self._nav and self.predictor.ready else None
         fixes = False
+        t_fix = -math.inf
         while self._nav:
             sample = self._nav.popleft()
             self.scorer.score(sample)
             if self.predictor.update(sample) and sample.kind is NavKind.POSE:
                 self.gain.fix(sample)
                 fixes = True
+                t_fix = max(t_fix, sample.t)
         if fixes and self.params.trust_margin > 0.0:
             self.gain.retarget(self.scorer.robust_ms())
+        if fixes and self.engaged and self.outcome.enabled and self.predictor.ready:
+            # The vehicle where the predictor now puts it at the fix's time: the
+            # arm's outcome is judged against the best estimate there is.
+            vehicle = pose6_to_se3(self.predictor.predict(t_fix).pose)
+            self.outcome.observe(t_fix, vehicle * self.compensator.vehicleMarm, self.kin.fk)
         if not (nav_fresh and self.predictor.ready):
             return
         raw = self.predictor.predict(t_pred)
@@ -218,6 +254,8 @@ class Controller:
         self.compensator.latch(latched)
         self.gain.anchor(se3_to_pose6(vehicle))
         self._gained = None
+        self._glide = None
+        self._lost = None
 
     def _trusted(self, now: float, pred: pin.SE3) -> pin.SE3:
         """The live prediction with each axis' motion since the latch scaled by its trust."""
@@ -258,11 +296,13 @@ class Controller:
         self._latch(pred, pred)
         self.blend.set(1.0)
         self.nav_ok = True
+        self.resumed = 0
         self._hold_pose = self.kin.fk(q_now) if hold else None
         self._q_seed = np.array(q_now, dtype=np.float64)
         self.trajectory.reset(list(q_now), list(v_now))
         self.target = None
         self._delta = None
+        self.outcome.reset()
         self.engaged = True
         return True
 
@@ -279,6 +319,7 @@ class Controller:
         if pred is None or not self.engaged:
             return False
         self._latch(pred, pred)
+        self.outcome.reset()  # a new reference: what the arm achieves is measured anew
         return True
 
     def disengage(self) -> None:
@@ -294,16 +335,20 @@ class Controller:
         master_q: FloatArray | None,
         nav_fresh: bool,
         master_v: FloatArray | None = None,
+        feedback_q: FloatArray | None = None,
     ) -> None:
         """IK target for the latest prediction and master pose.
 
         ``master_v`` is the master arm's joint velocity: the operator's own
         motion is fed forward as well, so the output does not lag the master
         while compensating (the vehicle part comes from the prediction).
+        ``feedback_q`` (the arm's measured joints, None when stale) feeds the
+        live measurement of what the compensation achieves (:mod:`.outcome`).
         """
         if not self.engaged:
             return
         self._track_navigation(now, nav_fresh and self._prediction_usable(now))
+        self._glide_tick(now)
         pred = self.predicted_vehicle()
         velocity: tuple[float, ...] = ()
         accel: tuple[float, ...] = ()
@@ -318,12 +363,9 @@ class Controller:
             reference = self._master_pose(master_q)
         else:
             return  # no master: the output task keeps the last target
-        s = self.blend.value(now)
-        if pred is None:
-            s = 0.0
-            goal = reference
-        else:
-            goal = self.compensator.target(pred, reference, s)
+        s = self.blend.value(now) if pred is not None else 0.0
+        full = reference if pred is None else self.compensator.target(pred, reference, s)
+        goal, scale = self._outcome_scaled(now, pred, full, reference, s, feedback_q)
         seed = self._q_seed if self._q_seed is not None else master_q
         assert seed is not None
         if self.params.ik_rate_bound > 0.0 and self._q_seed is not None:
@@ -345,7 +387,16 @@ class Controller:
                 master_v = None  # holding: the master's motion is not followed
             if pred is not None and s > 0.0 and velocity:
                 v, a = self._feedforward(
-                    pred, velocity, accel, reference, s, result.q, goal, master_q, master_v
+                    pred,
+                    velocity,
+                    accel,
+                    reference,
+                    s,
+                    result.q,
+                    full,
+                    master_q,
+                    master_v,
+                    scale,
                 )
             elif master_v is not None:
                 v = tuple(master_v.tolist())  # target == master: joint for joint
@@ -355,6 +406,31 @@ class Controller:
         if self.prediction is not None and self._frozen_pred is None:
             t_target = self.prediction.t - self.predictor.lookahead_s
         self.target = IkTarget(t_target, tuple(result.q.tolist()), v, a, saturated, converged)
+
+    def _outcome_scaled(
+        self,
+        now: float,
+        pred: pin.SE3 | None,
+        full: pin.SE3,
+        reference: pin.SE3,
+        s: float,
+        feedback_q: FloatArray | None,
+    ) -> tuple[pin.SE3, FloatArray | None]:
+        """The target scaled by the outcome gains (and its twist map); records the tick."""
+        if pred is None or not self.outcome.enabled:
+            return full, None
+        og = self.outcome.value(now)
+        goal, scale = full, None
+        worldRarm = np.asarray(pred.rotation) @ np.asarray(self.compensator.vehicleMarm.rotation)
+        if s > 0.0 and min(og) < 1.0:
+            goal = scale_goal(full, reference, worldRarm, og)
+            scale = twist_scale(worldRarm, og)
+        latched = self.compensator.latched_arm
+        if feedback_q is not None and latched is not None:
+            sent = correction_sent(full, reference, worldRarm)
+            gains = [s * g for g in og]
+            self.outcome.record(now, feedback_q.tolist(), reference, latched, gains, sent)
+        return goal, scale
 
     def _ik_flags(self, result: IkResult) -> tuple[bool, bool]:
         """(saturated, converged) as the status bits report them.
@@ -401,10 +477,12 @@ class Controller:
             gained = self._gained
             self._frozen_pred = gained if gained is not None else self.predicted_vehicle()
             self.blend.fade_to(0.0, now, self.params.fade_s)
+            self._remember_reference(now)
         elif not self.nav_ok and nav_fresh and self.prediction is not None:
             self.nav_ok = True
             pred = pose6_to_se3(self.prediction.pose)
             s = self.blend.value(now)
+            lost = self._lost
             if s <= 0.0 or self._frozen_pred is None:
                 self._latch(pred, pred)  # zero offset now, fade back in
                 self.blend.set(0.0)
@@ -417,6 +495,53 @@ class Controller:
                 self.blend.set(1.0)
             self._frozen_pred = None
             self.blend.fade_to(1.0, now, self.params.fade_s)
+            if lost is not None and now - lost[0] <= self.params.resume_s:
+                self._start_glide(now, lost[1], lost[2])
+
+    def _remember_reference(self, now: float) -> None:
+        """At a navigation loss: the world reference to come back to (kept over a glide)."""
+        if self.params.resume_s <= 0.0:
+            return
+        if self._glide is not None:
+            g = self._glide
+            end = g.start * pin.exp6(pin.Motion(g.xi))
+            self._lost = (now, end, g.anchor_end)
+            self._glide = None
+            return
+        latched, anchor = self.compensator.latched, self.gain.anchor_pose
+        if latched is not None and anchor is not None:
+            self._lost = (now, latched, anchor)
+
+    def _start_glide(self, now: float, reference: pin.SE3, anchor: tuple[float, ...]) -> None:
+        """Move the latch from the one just made (continuous) back to ``reference``."""
+        start = self.compensator.latched
+        start_anchor = self.gain.anchor_pose
+        if start is None or start_anchor is None:
+            return
+        xi = np.asarray(pin.log6(start.actInv(reference)).vector, dtype=np.float64)
+        p = self.params
+        duration = max(
+            p.fade_s,
+            float(np.linalg.norm(xi[0:3])) / p.resume_speed_m_s,
+            float(np.linalg.norm(xi[3:6])) / p.resume_speed_rad_s,
+        )
+        self._glide = _Glide(pin.SE3(start), xi, start_anchor, anchor, now, duration)
+        self.resumed += 1
+
+    def _glide_tick(self, now: float) -> None:
+        g = self._glide
+        if g is None:
+            return
+        x = smoothstep5((now - g.t0) / g.duration)
+        self.compensator.latch(g.start * pin.exp6(pin.Motion(x * g.xi)))
+        self.gain.anchor(
+            [
+                a + x * (wrap_angle(b - a) if i >= 3 else b - a)
+                for i, (a, b) in enumerate(zip(g.anchor_start, g.anchor_end, strict=True))
+            ]
+        )
+        if x >= 1.0:
+            self._glide = None
 
     def _feedforward(
         self,
@@ -429,8 +554,16 @@ class Controller:
         goal: pin.SE3,
         master_q: FloatArray | None,
         master_v: FloatArray | None,
+        scale: FloatArray | None = None,
     ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Joint velocity and acceleration feed-forward; ``goal`` is the full-gain target.
+
+        ``scale`` (:func:`~orion_daemon.motion.outcome.twist_scale`) scales the
+        vehicle's part of the twist as the outcome gains scaled the target.
+        """
         twist = self.compensator.target_twist(pred, velocity, reference, s, target=goal)
+        if scale is not None:
+            twist = scale @ twist
         if master_v is not None and master_q is not None:
             # The master tool's own twist, carried through the (momentarily
             # constant) correction: target = C·master, so v_t = R_C·v_m, ω_t = R_C·ω_m.
@@ -447,6 +580,8 @@ class Controller:
         # same map applied to the predicted acceleration gives the target's
         # acceleration up to the (small) quadratic terms.
         accel = self.compensator.target_twist(pred, accel_rate, reference, s)
+        if scale is not None:
+            accel = scale @ accel
         both = damped_pinv_apply(J, np.column_stack((twist, accel)), damping)
         return tuple(both[:, 0].tolist()), tuple(both[:, 1].tolist())
 
@@ -534,6 +669,13 @@ class Controller:
             "rejected": stats.rejected,
             "nav_dropped": self.nav_dropped,
             "blend": round(self.blend.value(now), 4),
+            "resumed": self.resumed,
+            "gliding": self._glide is not None,
+            "outcome": {
+                "gain": rounded(self.outcome.value(now)),
+                "target": rounded(self.outcome.target),
+                "observations": self.outcome.observations,
+            },
             "engaged": self.engaged,
             "ik": {
                 "iterations_median": _median(self.ik_iterations),

@@ -405,8 +405,15 @@ class Daemon:
     def compensation_tick(self, now: float) -> None:
         master = self.master_vector()
         fresh = master is not None and not self.stale("master", now)
+        feedback = None
+        if None not in self.inputs.feedback_q and not self.stale("feedback", now):
+            feedback = np.array(self.inputs.feedback_q, dtype=np.float64)
         self.controller.compensation_tick(
-            now, master, not self.stale("nav", now), self.inputs.master_vel if fresh else None
+            now,
+            master,
+            not self.stale("nav", now),
+            self.inputs.master_vel if fresh else None,
+            feedback,
         )
 
     def tasks(self) -> dict[str, Any]:

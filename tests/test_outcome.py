@@ -1,0 +1,276 @@
+"""The compensation measured by what the arm achieves, and the return after a navigation gap.
+
+Two ways the compensation did worse than none on the randomized suite
+(``tools/bench_robustness.py``), even with a perfect prediction (``oracle``):
+an arm too slow for the sea applies its correction late, and every short
+navigation gap re-latched the world reference where the vehicle had drifted
+to, so the tool stayed off by that drift for the rest of the run. A
+harmonic-filter axis thrown off at start-up (a centre 0.8 m away at ω = 2 rad/s)
+predicted swings of metres from fixes within ±6 cm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from orion_daemon.config.model import Config
+from orion_daemon.core.records import NavKind, NavSample
+from orion_daemon.motion.controller import Controller
+from orion_daemon.motion.outcome import OutcomeGain, scale_goal, twist_scale
+from orion_daemon.motion.predict.kalman_axes import HarmonicAxis
+from tests.harness import load_test_config
+from tests.test_robust_compensation import COMP_DT, Q0, make_controller
+
+MARGIN, FLOOR = 1.5, 0.1
+
+
+@pytest.fixture(scope="module")
+def cfg() -> Config:
+    return load_test_config()
+
+
+# ------------------------------------------------------------------ OutcomeGain
+
+
+def _toy_arm(lag_s: float, duration_s: float = 60.0) -> tuple[float, float, float, OutcomeGain]:
+    """A vehicle swaying 10 cm on x (6 s period); an arm whose tool follows the
+    correction it is sent ``lag_s`` late. Returns the RMS of the tool's world
+    deviation uncompensated, at full gain, with the outcome gain, and the gain."""
+    gain = OutcomeGain(window_s=20.0, margin=MARGIN, floor=FLOOR, fade_s=5.0)
+    w = 2.0 * math.pi / 6.0
+    p0 = np.array([1.0, 0.0, -0.5])
+    reference = pin.SE3(np.eye(3), p0)
+    latched = pin.SE3.Identity()
+
+    def d(t: float) -> float:
+        return 0.1 * math.sin(w * t)
+
+    def fk(q: Sequence[float]) -> pin.SE3:
+        return pin.SE3(np.eye(3), np.array(q[0:3]))
+
+    sent: list[tuple[float, float]] = []  # (t, x-gain used)
+    unc, full, ours = [], [], []
+    t = 0.0
+    while t < duration_s:
+        g = gain.value(t)[0]
+        sent.append((t, g))
+        # What the arm does now: the correction sent lag_s ago.
+        t_lag = t - lag_s
+        g_lag = next((gi for ti, gi in reversed(sent) if ti <= t_lag + 1e-9), 1.0)
+        tool_x = p0[0] - g_lag * d(t_lag)
+        asked = (-d(t), 0.0, 0.0, 0.0)  # the full-gain correction, world x
+        gain.record(t, (tool_x, p0[1], p0[2]), reference, latched, (g, 1.0, 1.0, 1.0), asked)
+        if round(t / COMP_DT) % 10 == 0:  # a fix every 0.2 s
+            gain.observe(t, pin.SE3(np.eye(3), np.array([d(t), 0.0, 0.0])), fk)
+        if t > 30.0:
+            unc.append(d(t))
+            full.append(d(t) - d(t_lag))
+            ours.append(d(t) - g_lag * d(t_lag))
+        t = round(t + COMP_DT, 9)
+
+    def rms(xs: list[float]) -> float:
+        return math.sqrt(sum(x * x for x in xs) / len(xs))
+
+    return rms(unc), rms(full), rms(ours), gain
+
+
+def test_an_arm_that_keeps_up_keeps_full_compensation() -> None:
+    unc, full, ours, gain = _toy_arm(lag_s=0.1)
+    assert gain.target[0] == 1.0
+    assert ours == pytest.approx(full)
+    assert ours < 0.2 * unc
+
+
+def test_an_arm_too_late_for_the_sea_is_scaled_down_and_never_worse_than_none() -> None:
+    """2 s late on a 6 s sway: full compensation leaves 1.7× the uncompensated
+    deviation; any correction adds to it (k* < 0), so the channel is switched off."""
+    unc, full, ours, gain = _toy_arm(lag_s=2.0)
+    assert full > 1.5 * unc
+    assert gain.target[0] == 0.0
+    assert ours == pytest.approx(unc, rel=1e-9)
+    # channels with nothing to correct stay at full compensation
+    assert gain.target[1:] == (1.0, 1.0, 1.0)
+
+
+def test_a_late_arm_settles_between_the_two() -> None:
+    """0.9 s late (54° on the 6 s sway): full compensation helps a little, the
+    gain settles where it helps more."""
+    unc, full, ours, gain = _toy_arm(lag_s=0.9)
+    assert full < unc
+    assert FLOOR < gain.target[0] < 1.0
+    assert ours < full
+
+
+def test_a_later_arm_is_scaled_to_below_doing_nothing() -> None:
+    """1.2 s late (72°): full compensation is worse than none (1.18×); scaled
+    down, it is better than none again."""
+    unc, full, ours, gain = _toy_arm(lag_s=1.2)
+    assert full > 1.1 * unc
+    assert FLOOR < gain.target[0] < 0.7
+    assert ours < unc
+
+
+def test_position_compensation_that_costs_orientation_is_scaled_back() -> None:
+    """An arm whose wrist twists the tool while it holds the position (5.7° per
+    10 cm of correction) against a vehicle yawing ±0.5°: compensating the
+    position makes the orientation far worse than none, so the position
+    channels' share falls until it is no worse."""
+    gain = OutcomeGain(window_s=20.0, margin=MARGIN, floor=FLOOR, fade_s=5.0)
+    p0 = np.array([1.0, 0.0, -0.5])
+    reference = pin.SE3(np.eye(3), p0)
+
+    def d(t: float) -> float:
+        return 0.1 * math.sin(2.0 * math.pi * t / 6.0)
+
+    def yaw(t: float) -> float:
+        return math.radians(0.5) * math.sin(2.0 * math.pi * t / 9.0)
+
+    def fk(q: Sequence[float]) -> pin.SE3:
+        return pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, q[3]), np.array(q[0:3]))
+
+    errors: list[tuple[float, float]] = []
+    t = 0.0
+    while t < 90.0:
+        g = gain.value(t)[0]
+        x = p0[0] - g * d(t)  # the position held ...
+        twist = -yaw(t) + 1.0 * g * d(t)  # ... the yaw undone, and the wrist's own twist
+        asked = (-d(t), 0.0, 0.0, math.radians(0.5))
+        gain.record(t, (x, p0[1], p0[2], twist), reference, pin.SE3.Identity(), (g, 1, 1, 1), asked)
+        if round(t / COMP_DT) % 10 == 0:
+            vehicle = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw(t)), np.array([d(t), 0.0, 0.0]))
+            gain.observe(t, vehicle, fk)
+            errors.append((t, abs(twist + yaw(t))))
+        t = round(t + COMP_DT, 9)
+    assert gain.target[0] < 0.5
+    first = [e for ti, e in errors if 5.0 < ti < 15.0]
+    last = [e for ti, e in errors if ti > 70.0]
+    assert max(last) < 0.5 * max(first)
+
+
+def test_scale_goal_scales_per_world_axis() -> None:
+    reference = pin.SE3(np.eye(3), np.array([1.0, 0.0, -0.5]))
+    correction = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.2), np.array([0.1, 0.2, 0.3]))
+    goal = correction * reference
+    worldRarm = pin.rpy.rpyToMatrix(0.0, 0.0, math.pi / 2)  # arm x = world y
+    assert scale_goal(goal, reference, worldRarm, (1, 1, 1, 1)).isApprox(goal, 1e-12)
+    assert scale_goal(goal, reference, worldRarm, (0, 0, 0, 0)).isApprox(reference, 1e-12)
+    half = scale_goal(goal, reference, worldRarm, (1.0, 0.0, 1.0, 0.5))
+    delta_w = worldRarm @ (goal.translation - reference.translation)
+    got_w = worldRarm @ (half.translation - reference.translation)
+    assert got_w == pytest.approx([delta_w[0], 0.0, delta_w[2]], abs=1e-12)
+    angle = np.linalg.norm(pin.log3(half.rotation @ reference.rotation.T))
+    assert angle == pytest.approx(0.1, abs=1e-12)
+    S = twist_scale(worldRarm, (1.0, 0.0, 1.0, 0.5))
+    v_arm = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # arm x = world y: removed
+    assert S @ v_arm == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.0, 0.5], abs=1e-12)
+
+
+# ------------------------------------------------------------ navigation gaps
+
+
+def drift(t: float) -> tuple[float, ...]:
+    """5 cm/s of steady surge with a 10 cm sway: the vehicle is elsewhere after a gap."""
+    return (0.05 * t, 0.1 * math.sin(0.8 * t), 0.0, 0.0, 0.0, 0.01 * math.sin(0.5 * t))
+
+
+def _gap_run(ctl: Controller, gap: tuple[float, float], end: float) -> list[np.ndarray]:
+    targets: list[np.ndarray] = []
+    next_fix = 0.0
+    now = 0.0
+    engaged = False
+    while now < end:
+        fresh = not gap[0] <= now < gap[1]
+        if now >= next_fix - 1e-9:
+            if fresh:
+                pose = drift(next_fix)
+                ctl.nav_in(NavSample(next_fix, NavKind.POSE, (0, 1, 2), pose[0:3]))
+                ctl.nav_in(NavSample(next_fix, NavKind.POSE, (3, 4, 5), pose[3:6]))
+            next_fix += 0.2
+        ctl.predictor_tick(now, nav_fresh=fresh)
+        if not engaged and now >= 3.0:
+            assert ctl.engage(now, Q0, np.zeros(6), hold=True)
+            engaged = True
+            latched = ctl.compensator.latched
+        if engaged:
+            ctl.compensation_tick(now, Q0, nav_fresh=fresh)
+            assert ctl.target is not None
+            targets.append(np.array(ctl.target.q))
+        now = round(now + COMP_DT, 9)
+    ctl.engaged_latch = latched  # type: ignore[attr-defined]
+    return targets
+
+
+def test_after_a_short_gap_the_compensation_glides_back_to_its_world_reference(
+    cfg: Config,
+) -> None:
+    """A 2 s navigation gap (the fade completes) while the vehicle surges 10 cm:
+    the compensation comes back to the world pose it held, not to a new one
+    where the vehicle drifted, at the configured glide speed, with no jump."""
+    ctl = make_controller(cfg)
+    targets = _gap_run(ctl, (6.0, 8.0), 16.0)
+    assert ctl.resumed == 1
+    assert not ctl.snapshot(16.0)["gliding"]
+    before = ctl.engaged_latch  # type: ignore[attr-defined]
+    after = ctl.compensator.latched
+    assert after is not None
+    assert np.linalg.norm(after.translation - before.translation) < 1e-9
+    steps = [float(np.abs(b - a).max()) for a, b in itertools.pairwise(targets)]
+    assert max(steps) < 0.012, max(steps)
+
+
+def test_after_a_long_gap_the_compensation_latches_anew(cfg: Config) -> None:
+    ctl = make_controller(cfg, resume_s=1.0)
+    _gap_run(ctl, (6.0, 8.0), 12.0)
+    assert ctl.resumed == 0
+    before = ctl.engaged_latch  # type: ignore[attr-defined]
+    after = ctl.compensator.latched
+    assert after is not None
+    # latched where the vehicle was on return: ~5 s of 5 cm/s further on
+    assert np.linalg.norm(after.translation - before.translation) > 0.15
+
+
+def test_an_operator_relatch_cancels_the_return(cfg: Config) -> None:
+    ctl = make_controller(cfg)
+    _gap_run(ctl, (6.0, 8.0), 8.5)
+    assert ctl.snapshot(8.5)["gliding"]
+    assert ctl.relatch()
+    assert not ctl.snapshot(8.5)["gliding"]
+
+
+# ------------------------------------------------------------ harmonic filter
+
+
+def test_a_centre_far_off_at_a_high_frequency_is_pulled_in() -> None:
+    """|w·(c − p)| is the model's acceleration: bounded by what a vehicle can do."""
+    ax = HarmonicAxis(1e-5, 3e-5, 1e-3, 4.0, 1.0, a_max=1.0)
+    ax.start(0.0, 0.0, (1e-4, 1.0, 1.0, 1.0))
+    ax.x = [0.0, -1.4, -0.84, 4.0]  # the state seen in the suite
+    ax.clamp()
+    assert ax.x[2] == pytest.approx(-0.25)
+    assert abs(ax.x[3] * (ax.x[2] - ax.x[0])) <= 1.0 + 1e-12
+    ax.x = [0.0, 0.0, -0.84, 0.01]  # slow motion about a far centre: allowed
+    ax.clamp()
+    assert ax.x[2] == -0.84
+
+
+def test_a_filter_refused_by_its_own_fixes_starts_over(cfg: Config) -> None:
+    """After max_consecutive_outliers refusals the axis restarts at the fix at
+    rest instead of keeping the motion that made it refuse them."""
+    from orion_daemon.motion.predict.kalman import KalmanPredictor
+
+    params = dataclasses.replace(cfg.predictor.kalman, max_consecutive_outliers=3)
+    k = KalmanPredictor(params)
+    for j in range(20):
+        k.update(NavSample(0.2 * j, NavKind.POSE, (0, 1, 2, 3, 4, 5), (0.0,) * 6))
+    k._axes[0].x[1] = 2.0  # thrown off: 2 m/s that the fixes do not show
+    results = [k.update(NavSample(4.0 + 0.2 * j, NavKind.POSE, (0,), (0.0,))) for j in range(4)]
+    assert results[-1]
+    assert k._axes[0].x[1] == 0.0
+    assert k.predict(5.0).pose[0] == pytest.approx(0.0, abs=1e-9)
