@@ -117,43 +117,6 @@ def test_a_later_arm_is_scaled_to_below_doing_nothing() -> None:
     assert ours < unc
 
 
-def test_position_compensation_that_costs_orientation_is_scaled_back() -> None:
-    """An arm whose wrist twists the tool while it holds the position (5.7° per
-    10 cm of correction) against a vehicle yawing ±0.5°: compensating the
-    position makes the orientation far worse than none, so the position
-    channels' share falls until it is no worse."""
-    gain = OutcomeGain(window_s=20.0, margin=MARGIN, floor=FLOOR, fade_s=5.0)
-    p0 = np.array([1.0, 0.0, -0.5])
-    reference = pin.SE3(np.eye(3), p0)
-
-    def d(t: float) -> float:
-        return 0.1 * math.sin(2.0 * math.pi * t / 6.0)
-
-    def yaw(t: float) -> float:
-        return math.radians(0.5) * math.sin(2.0 * math.pi * t / 9.0)
-
-    def fk(q: Sequence[float]) -> pin.SE3:
-        return pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, q[3]), np.array(q[0:3]))
-
-    errors: list[tuple[float, float]] = []
-    t = 0.0
-    while t < 90.0:
-        g = gain.value(t)[0]
-        x = p0[0] - g * d(t)  # the position held ...
-        twist = -yaw(t) + 1.0 * g * d(t)  # ... the yaw undone, and the wrist's own twist
-        asked = (-d(t), 0.0, 0.0, math.radians(0.5))
-        gain.record(t, (x, p0[1], p0[2], twist), reference, pin.SE3.Identity(), (g, 1, 1, 1), asked)
-        if round(t / COMP_DT) % 10 == 0:
-            vehicle = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw(t)), np.array([d(t), 0.0, 0.0]))
-            gain.observe(t, vehicle, fk)
-            errors.append((t, abs(twist + yaw(t))))
-        t = round(t + COMP_DT, 9)
-    assert gain.target[0] < 0.5
-    first = [e for ti, e in errors if 5.0 < ti < 15.0]
-    last = [e for ti, e in errors if ti > 70.0]
-    assert max(last) < 0.5 * max(first)
-
-
 def test_scale_goal_scales_per_world_axis() -> None:
     reference = pin.SE3(np.eye(3), np.array([1.0, 0.0, -0.5]))
     correction = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.2), np.array([0.1, 0.2, 0.3]))

@@ -258,9 +258,7 @@ class CompensationParams:
     #: the arm turns into stillness, measured live from its feedback
     #: (:mod:`orion_daemon.motion.outcome`): a channel the arm cannot hold (a
     #: sea faster than its joints) is scaled down towards ``outcome_floor``,
-    #: by the same break-even rule as ``trust_margin``, and the position is
-    #: scaled back while holding it costs more orientation than no
-    #: compensation would. 0 disables.
+    #: by the same break-even rule as ``trust_margin``. 0 disables.
     outcome_margin: float = 1.5
     #: Sliding window of that measurement, s.
     outcome_window_s: float = 20.0

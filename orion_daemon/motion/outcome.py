@@ -36,11 +36,13 @@ any correction adds to the error, ``k*`` ≤ ``floor/2``) it goes to 0, and
 the channel stays uncompensated until the operator re-latches or engages
 compensation again.
 
-Compensating the position moves the wrist as well; where the arm cannot do
-both, the orientation is what the IK gives up, and no orientation gain wins
-it back. So while the orientation's RMS error exceeds the uncompensated one,
-the position channels' share (:meth:`OutcomeGain._couple_to_orientation`)
-falls, and it rises again once the orientation is no worse.
+Not covered: compensating the position moves the wrist as well, and where
+the arm cannot do both (at the edge of its workspace, a wrist too slow for a
+quick roll) the IK keeps the position and gives up orientation, which the
+orientation channel's gain cannot win back. Scaling the position channels
+down for it was tried and rejected: at the workspace edge of
+``drift_loose_station`` it traded 1.3 → 7.8 cm RMS of position (x) for
+4.7° → 2.0° of orientation.
 
 A channel with (almost) nothing to correct (``MEASURABLE``) stays at full
 compensation, and no target moves before the observations span half the
@@ -81,9 +83,6 @@ MATCH_S = 0.1
 #: this is left at full compensation: it is hardly asked to move, so it can
 #: neither help nor hurt by more, and k* is then noise (m; rad).
 MEASURABLE = (0.005, 0.005, 0.005, 0.005)
-#: The orientation counts as worse than uncompensated when its RMS error
-#: exceeds the uncompensated one by more than this, rad (0.1°).
-ORIENTATION_TOLERANCE = 0.00175
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,10 +112,6 @@ class OutcomeGain:
         self._value = [1.0] * N_CHANNELS
         self._t: float | None = None
         self.observations = 0
-        # Orientation left against orientation uncompensated: (t, |u|², |e|²).
-        self._orient: collections.deque[tuple[float, ...]] = collections.deque()
-        self._couple = 1.0  # share of the position compensation the orientation allows
-        self._couple_t: float | None = None
 
     @property
     def enabled(self) -> bool:
@@ -127,9 +122,6 @@ class OutcomeGain:
         self._history.clear()
         for obs in self._obs:
             obs.clear()
-        self._orient.clear()
-        self._couple = 1.0
-        self._couple_t = None
         self._target = [1.0] * N_CHANNELS
         self._value = [1.0] * N_CHANNELS
         self._t = None
@@ -203,11 +195,7 @@ class OutcomeGain:
             else:
                 ci = float(u[i] - e[i]) / g
                 self._push(i, t, float(u[i]) * ci, ci * ci, sent2)
-        self._orient.append((t, float(u_rot @ u_rot), float(e_rot @ e_rot)))
-        while self._orient and self._orient[0][0] < t - self.window_s:
-            self._orient.popleft()
         self.observations += 1
-        self._couple_to_orientation(t)
         self._retarget()
         return True
 
@@ -216,32 +204,6 @@ class OutcomeGain:
         obs.append((t, ua, aa, sent2))
         while obs and obs[0][0] < t - self.window_s:
             obs.popleft()
-
-    def _couple_to_orientation(self, t: float) -> None:
-        """Scale the position channels down while the orientation is worse than none.
-
-        Compensating the position moves the wrist too: where the arm cannot do
-        both (the IK keeps the position first), the orientation is what is
-        lost, and scaling the orientation channel cannot win it back. While the
-        window's orientation error exceeds the uncompensated one (by
-        ``ORIENTATION_TOLERANCE``, with vehicle rotation to measure it by) the
-        position channels' share falls at 1/e per window, and rises back at
-        the same rate once the orientation is no worse; never below ``floor``.
-        """
-        last, self._couple_t = self._couple_t, t
-        orient = self._orient
-        if last is None or not self._enough(orient):
-            return
-        n = len(orient)
-        u = math.sqrt(sum(o[1] for o in orient) / n)
-        e = math.sqrt(sum(o[2] for o in orient) / n)
-        if u < MEASURABLE[ROTATION]:
-            return
-        rate = math.exp(-max(t - last, 0.0) / self.window_s)
-        if e > u + ORIENTATION_TOLERANCE:
-            self._couple = max(self.floor, self._couple * rate)
-        elif e < u:
-            self._couple = min(1.0, self._couple / rate)
 
     def _enough(self, obs: collections.deque[tuple[float, ...]]) -> bool:
         return len(obs) >= MIN_OBSERVATIONS and obs[-1][0] - obs[0][0] >= MIN_SPAN * self.window_s
@@ -262,8 +224,6 @@ class OutcomeGain:
                 target = self.floor  # still short of break-even
             else:
                 target = 0.0  # any compensation here does harm
-            if i != ROTATION:
-                target *= self._couple
             self._target[i] = target
 
     def value(self, now: float) -> tuple[float, ...]:
