@@ -265,7 +265,8 @@ def markdown(results: Sequence[dict[str, Any]], meta: dict[str, Any], png: str) 
         "drift (±15/15/10 cm box); `drift_loose_station` is a slow, wide 120 s drift",
         "(±60/60/30 cm box, natural periods 100–140 s) in which the arm saturates without",
         "re-centring; it has no nav outage (`drift_station_keeping` has one of 3 s at 30 s:",
-        "compensation fades out and holds a new point after it, a step in its tip deviation).",
+        "compensation fades out and, when navigation returns, glides back to the point it",
+        "held; `compensation.resume_s`).",
         "",
         "| scenario | station keeping | tip RMS x / y / z, cm | tip RMS norm, cm "
         "| tip max norm, cm | orientation RMS, ° | heartbeats saturated "
@@ -339,8 +340,8 @@ def markdown(results: Sequence[dict[str, Any]], meta: dict[str, Any], png: str) 
         "  pose that centre is not where the operator engaged (the first correction already",
         "  asks for about −11 cm in x).",
         "- In `drift_station_keeping` the margin never comes near zero with or without it; the",
-        "  tip RMS there is dominated by the step after the 3 s nav outage, which depends on",
-        "  where the vehicle is when navigation returns, not on saturation.",
+        "  3 s nav outage, not saturation, is where most of its tip deviation comes from (the",
+        "  tool follows the vehicle while the compensation is faded out, then glides back).",
         "- The margin in the frame is the latest complete one (rebuilt every few seconds, its",
         "  twelve walks started at different instants), so the loop runs on information seconds",
         "  old; that, and the 5 cm/s bound against drift speeds of a few cm/s, is why the",

@@ -8,8 +8,9 @@
 # (x reaches +46 cm at 102 s). The benchmark of the station-keeping coupling
 # (tools/bench_station_keeping.py) runs it with and without the vehicle
 # consuming COMP_MARGIN. Nav as drift_station_keeping but without its 3 s
-# outage (compensation fades out in an outage and holds a new point after
-# it, which would mask what the station keeping changes).
+# outage (compensation fades out in an outage, the tool following the
+# vehicle until it glides back, which would mask what the station keeping
+# changes).
 name: drift_loose_station
 description: "Slow, wide station-keeping drift: the arm saturates without re-centring"
 duration_s: 120.0
