@@ -117,6 +117,26 @@ def test_a_later_arm_is_scaled_to_below_doing_nothing() -> None:
     assert ours < unc
 
 
+def test_an_arm_that_does_not_move_leaves_the_gain_alone() -> None:
+    """Feedback that never changes (an arm not following, or a test feeder):
+    nothing achieved of a measurable correction is no evidence, and no
+    division by it."""
+    gain = OutcomeGain(window_s=20.0, margin=MARGIN, floor=FLOOR, fade_s=5.0)
+    reference = pin.SE3(np.eye(3), np.array([1.0, 0.0, -0.5]))
+
+    def fk(q: Sequence[float]) -> pin.SE3:
+        return pin.SE3(np.eye(3), np.array(q[0:3]))
+
+    t = 0.0
+    while t < 40.0:
+        d = 0.1 * math.sin(t)
+        gain.record(t, (1.0, 0.0, -0.5), reference, pin.SE3.Identity(), (1, 1, 1, 1), (-d, 0, 0, 0))
+        if round(t / COMP_DT) % 10 == 0:
+            assert gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), fk)
+        t = round(t + COMP_DT, 9)
+    assert gain.target == (1.0, 1.0, 1.0, 1.0)
+
+
 def test_scale_goal_scales_per_world_axis() -> None:
     reference = pin.SE3(np.eye(3), np.array([1.0, 0.0, -0.5]))
     correction = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.2), np.array([0.1, 0.2, 0.3]))

@@ -77,6 +77,10 @@ HISTORY_S = 2.0
 #: seconds are its transient, not the arm's steady outcome).
 MIN_OBSERVATIONS = 5
 MIN_SPAN = 0.5
+#: An arm that achieved less than this (per unit gain, RMS) of a measurable
+#: correction did not move for it (stuck, or not following): no evidence
+#: either way, the target is kept (m; rad).
+STILL = 1e-4
 #: A history entry farther than this from a fix's time is not matched to it, s.
 MATCH_S = 0.1
 #: A channel whose full-gain correction (RMS over the window) is smaller than
@@ -217,6 +221,8 @@ class OutcomeGain:
             if sum(o[3] for o in obs) < len(obs) * MEASURABLE[i] ** 2:
                 self._target[i] = 1.0
                 continue
+            if not (math.isfinite(ua) and aa > len(obs) * STILL**2 and math.isfinite(aa)):
+                continue  # the arm did (next to) nothing of it: no evidence either way
             k_star = ua / aa
             if self.margin * k_star >= self.floor:
                 target = min(1.0, self.margin * k_star)
