@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -335,7 +336,7 @@ class Controller:
         master_q: FloatArray | None,
         nav_fresh: bool,
         master_v: FloatArray | None = None,
-        feedback_q: FloatArray | None = None,
+        feedback_q: Sequence[float] | None = None,
     ) -> None:
         """IK target for the latest prediction and master pose.
 
@@ -414,7 +415,7 @@ class Controller:
         full: pin.SE3,
         reference: pin.SE3,
         s: float,
-        feedback_q: FloatArray | None,
+        feedback_q: Sequence[float] | None,
     ) -> tuple[pin.SE3, FloatArray | None]:
         """The target scaled by the outcome gains (and its twist map); records the tick."""
         if pred is None or not self.outcome.enabled:
@@ -429,7 +430,7 @@ class Controller:
         if feedback_q is not None and latched is not None:
             sent = correction_sent(full, reference, worldRarm)
             gains = [s * g for g in og]
-            self.outcome.record(now, feedback_q.tolist(), reference, latched, gains, sent)
+            self.outcome.record(now, feedback_q, reference, latched, gains, sent)
         return goal, scale
 
     def _ik_flags(self, result: IkResult) -> tuple[bool, bool]:

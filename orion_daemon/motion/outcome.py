@@ -66,6 +66,7 @@ import numpy as np
 import pinocchio as pin
 
 from orion_daemon.motion.linalg import FloatArray
+from orion_daemon.motion.quality import SlewedGains
 
 #: Channels: world x, y, z (tool position) and the tool orientation.
 N_CHANNELS = 4
@@ -99,22 +100,19 @@ class _Entry:
     sent: tuple[float, ...]  # full-gain correction per channel (world m; rotation angle, rad)
 
 
-class OutcomeGain:
-    """Per-channel (world x, y, z, orientation) gain in [floor, 1] from the arm's outcome."""
+class OutcomeGain(SlewedGains):
+    """Per-channel (world x, y, z, orientation) gain in [0, 1] from the arm's outcome."""
 
     def __init__(self, window_s: float, margin: float, floor: float, fade_s: float) -> None:
+        super().__init__(N_CHANNELS, fade_s)
         self.window_s = window_s
         self.margin = margin
         self.floor = floor
-        self.fade_s = fade_s
         self._history: collections.deque[_Entry] = collections.deque()
         # Per channel: (t, u·a, a·a, sent²) per observation.
         self._obs: list[collections.deque[tuple[float, ...]]] = [
             collections.deque() for _ in range(N_CHANNELS)
         ]
-        self._target = [1.0] * N_CHANNELS
-        self._value = [1.0] * N_CHANNELS
-        self._t: float | None = None
         self.observations = 0
 
     @property
@@ -126,9 +124,7 @@ class OutcomeGain:
         self._history.clear()
         for obs in self._obs:
             obs.clear()
-        self._target = [1.0] * N_CHANNELS
-        self._value = [1.0] * N_CHANNELS
-        self._t = None
+        self.reset_gains()
         self.observations = 0
 
     def record(
@@ -231,20 +227,6 @@ class OutcomeGain:
             else:
                 target = 0.0  # any compensation here does harm
             self._target[i] = target
-
-    def value(self, now: float) -> tuple[float, ...]:
-        """The gains at ``now``: each moves towards its target at ≤ 1/fade_s per second."""
-        if self._t is not None and now > self._t:
-            step = (now - self._t) / self.fade_s
-            for i in range(N_CHANNELS):
-                g, goal = self._value[i], self._target[i]
-                self._value[i] = min(goal, g + step) if goal > g else max(goal, g - step)
-        self._t = now if self._t is None else max(self._t, now)
-        return tuple(self._value)
-
-    @property
-    def target(self) -> tuple[float, ...]:
-        return tuple(self._target)
 
 
 def correction_sent(goal: pin.SE3, reference: pin.SE3, worldRarm: FloatArray) -> list[float]:

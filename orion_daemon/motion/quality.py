@@ -33,18 +33,45 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-class AxisGain:
+class SlewedGains:
+    """Gains in [0, 1] that follow their targets at no more than ``1/fade_s`` per second."""
+
+    def __init__(self, n: int, fade_s: float) -> None:
+        self.fade_s = fade_s
+        self._target = [1.0] * n
+        self._value = [1.0] * n
+        self._t: float | None = None
+
+    def reset_gains(self) -> None:
+        """Every gain and target back to 1, no slew in progress."""
+        self._target = [1.0] * len(self._target)
+        self._value = [1.0] * len(self._value)
+        self._t = None
+
+    def value(self, now: float) -> tuple[float, ...]:
+        """The gains at ``now``: each moves towards its target at ≤ 1/fade_s per second."""
+        if self._t is not None and now > self._t:
+            step = (now - self._t) / self.fade_s
+            for i, goal in enumerate(self._target):
+                g = self._value[i]
+                self._value[i] = min(goal, g + step) if goal > g else max(goal, g - step)
+        self._t = now if self._t is None else max(self._t, now)
+        return tuple(self._value)
+
+    @property
+    def target(self) -> tuple[float, ...]:
+        return tuple(self._target)
+
+
+class AxisGain(SlewedGains):
     """Per-axis trust in the prediction, in [0, 1], slewed in time."""
 
     def __init__(self, window_s: float, margin: float, fade_s: float) -> None:
+        super().__init__(N_AXES, fade_s)
         self.window_s = window_s
         self.margin = margin
-        self.fade_s = fade_s
         self._fixes: list[deque[tuple[float, float]]] = [deque(maxlen=2048) for _ in range(N_AXES)]
         self._anchor: tuple[float, ...] | None = None
-        self._target = [1.0] * N_AXES
-        self._value = [1.0] * N_AXES
-        self._t: float | None = None
 
     def anchor(self, pose: Sequence[float]) -> None:
         """The vehicle pose from which the compensated motion counts (at a latch)."""
@@ -80,23 +107,9 @@ class AxisGain:
             total = d2 + r2
             self._target[i] = 1.0 if total <= 0.0 else min(1.0, self.margin * d2 / total)
 
-    def value(self, now: float) -> tuple[float, ...]:
-        """The gains at ``now``: each moves towards its target at ≤ 1/fade_s per second."""
-        if self._t is not None and now > self._t:
-            step = (now - self._t) / self.fade_s
-            for i in range(N_AXES):
-                g, goal = self._value[i], self._target[i]
-                self._value[i] = min(goal, g + step) if goal > g else max(goal, g - step)
-        self._t = now if self._t is None else max(self._t, now)
-        return tuple(self._value)
-
     @property
     def anchor_pose(self) -> tuple[float, ...] | None:
         return self._anchor
 
-    @property
-    def target(self) -> tuple[float, ...]:
-        return tuple(self._target)
 
-
-__all__ = ["AxisGain"]
+__all__ = ["AxisGain", "SlewedGains"]

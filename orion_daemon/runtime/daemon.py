@@ -405,9 +405,9 @@ class Daemon:
     def compensation_tick(self, now: float) -> None:
         master = self.master_vector()
         fresh = master is not None and not self.stale("master", now)
-        feedback = None
+        feedback: tuple[float, ...] | None = None
         if None not in self.inputs.feedback_q and not self.stale("feedback", now):
-            feedback = np.array(self.inputs.feedback_q, dtype=np.float64)
+            feedback = tuple(self.inputs.feedback_q)  # type: ignore[arg-type]
         self.controller.compensation_tick(
             now,
             master,
