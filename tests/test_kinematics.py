@@ -376,6 +376,9 @@ def test_unreadable_and_invalid_urdf(tmp_path: Path) -> None:
         ("position_tolerance_m", -1e-4),
         ("orientation_tolerance_rad", 0.0),
         ("orientation_weight", 0.0),
+        ("bounded_orientation_weight", -0.1),
+        ("bounded_orientation_weight", math.nan),
+        ("bounded_orientation_weight", math.inf),
         ("residual_damping", -1.0),
         ("max_step_rad", 0.0),
         ("stall_step_rad", 1.0),
@@ -420,3 +423,62 @@ def test_per_call_bounds_narrow_one_solve_only(arm: ArmKinematics) -> None:
     np.testing.assert_array_equal(arm.upper, hi_before)
     free = arm.solve(target, q0)
     assert free.converged
+
+
+def _weighted_error(arm: ArmKinematics, q: np.ndarray, target: pin.SE3, w: float) -> float:
+    pos, rot = se3_error(arm.fk(q), target)
+    return math.hypot(pos, w * rot)
+
+
+def test_rate_bounded_solve_is_the_weighted_optimum_of_its_box(arm: ArmKinematics) -> None:
+    """No pose in the box is closer in the weighted error than the rate-bounded solve's."""
+    w = arm.params.bounded_orientation_weight
+    assert w > 0.0
+    rng = np.random.default_rng(7)
+    q0 = np.array([0.1, 0.6, -0.6, -0.1, 0.6, 0.05])
+    reach = np.array([0.0034, 0.0034, 0.003, 0.005, 0.006, 0.003])  # one 50 Hz cycle
+    for _ in range(5):
+        goal = arm.fk(q0 + rng.uniform(-0.05, 0.05, 6))  # well out of one cycle's reach
+        result = arm.solve(goal, q0, lower=q0 - reach, upper=q0 + reach)
+        assert np.all(np.abs(result.q - q0) <= reach + 1e-12)
+        best = _weighted_error(arm, result.q, goal, w)
+        corners = q0 + reach * rng.choice([-1.0, 1.0], size=(200, 6))
+        inside = q0 + reach * rng.uniform(-1.0, 1.0, size=(200, 6))
+        others = min(_weighted_error(arm, q, goal, w) for q in np.vstack([corners, inside]))
+        assert best <= others + 1e-6, (best, others)
+
+
+def test_rate_bounded_tracking_of_a_sway_too_fast_for_the_joints(model: pin.Model) -> None:
+    """Cycle after cycle of a target the joints cannot keep up with (15 cm, 3 s sway
+    with ±3° of roll and pitch: 31 cm/s peak), each solve seeded by the last.
+
+    The pinned position-first step of the unbounded solve leaves more position
+    error *and* more weighted error than the box-optimal weighted step.
+    """
+    strict = make_arm(model, bounded_orientation_weight=0.0)
+    weighted = make_arm(model)
+    w = weighted.params.bounded_orientation_weight
+    q0 = np.array([0.1, 0.6, -0.6, -0.1, 0.6, 0.05])
+    start = strict.fk(q0)
+    reach = np.array([0.17, 0.17, 0.15, 0.26, 0.30, 0.15]) * 0.02  # velocity limits, 50 Hz
+    rms: dict[str, tuple[float, float]] = {}
+    for name, kin in (("strict", strict), ("weighted", weighted)):
+        q = q0.copy()
+        pos2 = rot2 = 0.0
+        cycles = 300
+        for k in range(cycles):
+            phase = 2.0 * math.pi * 0.02 * k / 3.0
+            sway = 0.15 * math.sin(phase)
+            tilt = pin.rpy.rpyToMatrix(
+                0.05 * math.sin(phase + 1.0), 0.05 * math.cos(0.7 * phase), 0.0
+            )
+            goal = pin.SE3(
+                tilt @ start.rotation, start.translation + np.array([0.3 * sway, sway, 0.3 * sway])
+            )
+            q = kin.solve(goal, q, lower=q - reach, upper=q + reach).q
+            pos, rot = se3_error(kin.fk(q), goal)
+            pos2, rot2 = pos2 + pos * pos, rot2 + rot * rot
+        rms[name] = (math.sqrt(pos2 / cycles), math.sqrt(rot2 / cycles))
+    (strict_pos, strict_rot), (weighted_pos, weighted_rot) = rms["strict"], rms["weighted"]
+    assert weighted_pos < 0.75 * strict_pos, rms
+    assert math.hypot(weighted_pos, w * weighted_rot) < math.hypot(strict_pos, w * strict_rot), rms

@@ -7,6 +7,7 @@ imports numerical libraries, so loading a configuration stays cheap.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -351,6 +352,16 @@ class IkParams:
     #: Metres per radian when position and orientation error are reported as one
     #: number (``IkResult.error``); position always has priority in the solve.
     orientation_weight: float = 0.1
+    #: Metres per radian at which a *rate-bounded* solve (a per-call box, e.g. one
+    #: cycle's joint travel) trades position against orientation, instead of the
+    #: strict position priority. The box is a one-cycle limit, so the error it
+    #: leaves is carried into the next cycle's seed: with position first, the wrist
+    #: is spent on position cycle after cycle and the orientation error piles up.
+    #: 0 keeps strict priority in the box as well. 0.4 m/rad is the Orion 7P's
+    #: wrist-centre-to-jaw-tip distance (0.403 m in the URDF): turning the wrist by
+    #: θ to serve position moves the jaw tip by about 0.4·θ, so this weight
+    #: prices the two uses of the same wrist motion alike.
+    bounded_orientation_weight: float = 0.4
     #: Extra damping per squared residual (Levenberg-Marquardt style): keeps the
     #: steps towards an unreachable target from overshooting.
     residual_damping: float = 0.3
@@ -375,6 +386,14 @@ class IkParams:
             "orientation_tolerance_rad", self.orientation_tolerance_rad, "a tolerance > 0 rad"
         )
         check_positive("orientation_weight", self.orientation_weight, "a weight > 0 m/rad")
+        if not (
+            math.isfinite(self.bounded_orientation_weight) and self.bounded_orientation_weight >= 0
+        ):
+            raise Invalid(
+                "bounded_orientation_weight",
+                self.bounded_orientation_weight,
+                "a finite weight >= 0 m/rad",
+            )
         if self.branch_search_after < 1:
             raise Invalid(
                 "branch_search_after", self.branch_search_after, "an iteration count >= 1"

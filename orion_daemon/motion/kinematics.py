@@ -12,6 +12,11 @@ joints compensate for the pinned one instead of carrying on as if it had
 moved. When the target cannot be reached, the iteration settles on the
 lexicographic optimum (closest reachable position, then the best orientation
 at that position) and reports ``saturated=True``.
+
+Inside a per-call box (the controller's one-cycle rate bound) the error left
+is carried into the next cycle, and strict priority spends the wrist on
+position cycle after cycle; there position and orientation are traded as one
+weighted error (``bounded_orientation_weight`` m/rad), solved exactly in the box.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import pinocchio as pin
 
 from orion_daemon.config.motion import IkParams
 from orion_daemon.motion.arm_model import load_arm_model
-from orion_daemon.motion.linalg import FloatArray, _solve_mat, _solve_vec
+from orion_daemon.motion.linalg import FloatArray, _solve_mat, _solve_vec, box_qp
 from orion_daemon.motion.wrist import closed_form_solutions, wrist_geometry
 
 if TYPE_CHECKING:
@@ -117,6 +122,7 @@ class ArmKinematics:
         self._eye = np.eye(nq)
         self._damp_full = params.damping**2 * np.eye(nq)
         self._geometry = wrist_geometry(model, self._frame_id)
+        self._trade = 0.0  # m/rad of the weighted step in a box; 0: strict priority
 
     @property
     def nq(self) -> int:
@@ -169,9 +175,8 @@ class ArmKinematics:
         the closed-form branches are tried as seeds; the first that converges
         wins, otherwise the local result (closest reachable pose) is returned.
 
-        ``lower``/``upper`` narrow the joint limits for this solve only (e.g. to
-        what the joints can reach within one cycle at their velocity limits):
-        the result is then the closest pose inside that box, position first.
+        ``lower``/``upper`` narrow the limits for this solve only (one cycle's
+        joint travel): the result is the closest pose in that box, weighted.
         """
         if lower is None and upper is None:
             return self._solve(target, q_seed)
@@ -179,10 +184,12 @@ class ArmKinematics:
         lo = full[0] if lower is None else np.maximum(full[0], lower)
         hi = full[1] if upper is None else np.minimum(full[1], upper)
         self._lo, self._hi = lo, np.maximum(hi, lo)
+        self._trade = self._params.bounded_orientation_weight
         try:
             return self._solve(target, q_seed)
         finally:
             self._lo, self._hi = full
+            self._trade = 0.0
 
     def _solve(self, target: pin.SE3, q_seed: npt.ArrayLike) -> IkResult:
         q = np.array(q_seed, dtype=np.float64).reshape(self._nq)
@@ -268,9 +275,9 @@ class ArmKinematics:
         p = self._params
         lo, hi = self._lo, self._hi
         # Steps are accepted only if they lower pos_err + merit_weight * ori_err:
-        # one radian of orientation is worth one position tolerance, so the
-        # position can never be traded for more than that.
-        merit_weight = p.position_tolerance_m
+        # one radian of orientation is worth one position tolerance (in a
+        # rate-bounded solve: the weighted step's weight).
+        merit_weight = self._trade if self._trade > 0.0 else p.position_tolerance_m
         progress_floor = 1e-2 * p.position_tolerance_m
         radius = p.max_step_rad
         last_step = radius
@@ -373,6 +380,9 @@ class ArmKinematics:
             ):
                 return dq, True
         lam0 = p.damping * p.damping
+        if self._trade > 0.0:
+            lam2 = lam0 + p.residual_damping * (pos_err * pos_err + (self._trade * ori_err) ** 2)
+            return self._box_step(J, e, q, lam2), False
         limited = self._limited_step(
             J,
             e,
@@ -442,6 +452,20 @@ class ArmKinematics:
             if not out.any():
                 break
         return dq
+
+    def _box_step(
+        self, J: FloatArray, e: FloatArray, q: FloatArray, lam2: float
+    ) -> FloatArray | None:
+        """``argmin |Jp·dq − ep|² + w²·|Jo·dq − eo|² + λ²·|dq|²`` with ``q + dq`` in the box.
+
+        Exact (:func:`~.linalg.box_qp`); the rate-bound box is a few milliradians
+        wide, so the linear model holds over all of it.
+        """
+        weights = np.array([1.0, 1.0, 1.0, self._trade, self._trade, self._trade])
+        Jw, ew = J * weights[:, None], e * weights
+        H = Jw.T @ Jw
+        H.flat[:: self._nq + 1] += lam2
+        return box_qp(H, Jw.T @ ew, self._lo - q, self._hi - q)
 
     def _priority_step(
         self, J: FloatArray, e: FloatArray, lam_pos2: float, lam_ori2: float, share: float
