@@ -16,7 +16,12 @@ from hypothesis import strategies as st
 from orion_daemon.config.motion import IkParams
 from orion_daemon.config.schema import Invalid
 from orion_daemon.core.errors import ConfigError
-from orion_daemon.motion.kinematics import ArmKinematics, load_arm_model, se3_error
+from orion_daemon.motion.kinematics import (
+    BOX_FLOOR_M,
+    ArmKinematics,
+    load_arm_model,
+    se3_error,
+)
 
 URDF = Path(__file__).resolve().parents[1] / "hwconfig" / "orion7p.urdf"
 JOINTS = ("azimuth", "shoulder", "elbow", "roll", "pitch", "wrist")
@@ -425,26 +430,39 @@ def test_per_call_bounds_narrow_one_solve_only(arm: ArmKinematics) -> None:
     assert free.converged
 
 
-def _weighted_error(arm: ArmKinematics, q: np.ndarray, target: pin.SE3, w: float) -> float:
-    pos, rot = se3_error(arm.fk(q), target)
-    return math.hypot(pos, w * rot)
+def _error6(arm: ArmKinematics, q: np.ndarray, target: pin.SE3) -> np.ndarray:
+    """The IK's 6-D error: position (m), then the rotation vector (rad), base axes."""
+    at = arm.fk(q)
+    return np.concatenate(
+        [target.translation - at.translation, pin.log3(target.rotation @ at.rotation.T)]
+    )
 
 
-def test_rate_bounded_solve_is_the_weighted_optimum_of_its_box(arm: ArmKinematics) -> None:
-    """No pose in the box is closer in the weighted error than the rate-bounded solve's."""
+def _priced(arm: ArmKinematics, q0: np.ndarray, target: pin.SE3) -> np.ndarray:
+    """The rate-bounded step's row prices, as the module docstring states them."""
     w = arm.params.bounded_orientation_weight
-    assert w > 0.0
+    rows = np.array([1.0, 1.0, 1.0, w, w, w])
+    price: np.ndarray = rows / np.sqrt((rows * _error6(arm, q0, target)) ** 2 + BOX_FLOOR_M**2)
+    return price
+
+
+def test_rate_bounded_solve_is_the_priced_optimum_of_its_box(arm: ArmKinematics) -> None:
+    """No pose in the box has a smaller priced error than the rate-bounded solve's."""
     rng = np.random.default_rng(7)
     q0 = np.array([0.1, 0.6, -0.6, -0.1, 0.6, 0.05])
     reach = np.array([0.0034, 0.0034, 0.003, 0.005, 0.006, 0.003])  # one 50 Hz cycle
     for _ in range(5):
         goal = arm.fk(q0 + rng.uniform(-0.05, 0.05, 6))  # well out of one cycle's reach
+        price = _priced(arm, q0, goal)
         result = arm.solve(goal, q0, lower=q0 - reach, upper=q0 + reach)
         assert np.all(np.abs(result.q - q0) <= reach + 1e-12)
-        best = _weighted_error(arm, result.q, goal, w)
+        best = float(np.linalg.norm(price * _error6(arm, result.q, goal)))
         corners = q0 + reach * rng.choice([-1.0, 1.0], size=(200, 6))
         inside = q0 + reach * rng.uniform(-1.0, 1.0, size=(200, 6))
-        others = min(_weighted_error(arm, q, goal, w) for q in np.vstack([corners, inside]))
+        others = min(
+            float(np.linalg.norm(price * _error6(arm, q, goal)))
+            for q in np.vstack([corners, inside])
+        )
         assert best <= others + 1e-6, (best, others)
 
 
@@ -452,17 +470,17 @@ def test_rate_bounded_tracking_of_a_sway_too_fast_for_the_joints(model: pin.Mode
     """Cycle after cycle of a target the joints cannot keep up with (15 cm, 3 s sway
     with ±3° of roll and pitch: 31 cm/s peak), each solve seeded by the last.
 
-    The pinned position-first step of the unbounded solve leaves more position
-    error *and* more weighted error than the box-optimal weighted step.
+    Strict position priority with pinned limits (``bounded_orientation_weight``
+    0) spends the wrist on position; the priced box step leaves less error in
+    position and in orientation alike.
     """
     strict = make_arm(model, bounded_orientation_weight=0.0)
-    weighted = make_arm(model)
-    w = weighted.params.bounded_orientation_weight
+    priced = make_arm(model)
     q0 = np.array([0.1, 0.6, -0.6, -0.1, 0.6, 0.05])
     start = strict.fk(q0)
     reach = np.array([0.17, 0.17, 0.15, 0.26, 0.30, 0.15]) * 0.02  # velocity limits, 50 Hz
     rms: dict[str, tuple[float, float]] = {}
-    for name, kin in (("strict", strict), ("weighted", weighted)):
+    for name, kin in (("strict", strict), ("priced", priced)):
         q = q0.copy()
         pos2 = rot2 = 0.0
         cycles = 300
@@ -479,6 +497,6 @@ def test_rate_bounded_tracking_of_a_sway_too_fast_for_the_joints(model: pin.Mode
             pos, rot = se3_error(kin.fk(q), goal)
             pos2, rot2 = pos2 + pos * pos, rot2 + rot * rot
         rms[name] = (math.sqrt(pos2 / cycles), math.sqrt(rot2 / cycles))
-    (strict_pos, strict_rot), (weighted_pos, weighted_rot) = rms["strict"], rms["weighted"]
-    assert weighted_pos < 0.75 * strict_pos, rms
-    assert math.hypot(weighted_pos, w * weighted_rot) < math.hypot(strict_pos, w * strict_rot), rms
+    (strict_pos, strict_rot), (priced_pos, priced_rot) = rms["strict"], rms["priced"]
+    assert priced_pos < 0.9 * strict_pos, rms
+    assert priced_rot < 0.5 * strict_rot, rms

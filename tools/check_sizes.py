@@ -25,6 +25,12 @@ ALLOWED: dict[str, str] = {
         "which share state by latest-value handoff; their math already lives in its own "
         "modules, and splitting the class would scatter that shared state"
     ),
+    "motion/kinematics.py": (
+        "one solver: the damped iteration and its two step schemes (prioritised with "
+        "pinned limits; priced in the rate-bound box) share the merit, the limits of the "
+        "solve and its per-solve state; the dense math and the closed form already live "
+        "in linalg.py and wrist.py"
+    ),
 }
 
 

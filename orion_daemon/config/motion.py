@@ -350,17 +350,18 @@ class IkParams:
     position_tolerance_m: float = 1e-4
     orientation_tolerance_rad: float = 1e-3
     #: Metres per radian when position and orientation error are reported as one
-    #: number (``IkResult.error``); position always has priority in the solve.
+    #: number (``IkResult.error``); the solve itself puts position first (outside
+    #: a rate-bound box, see ``bounded_orientation_weight``).
     orientation_weight: float = 0.1
-    #: Metres per radian at which a *rate-bounded* solve (a per-call box, e.g. one
-    #: cycle's joint travel) trades position against orientation, instead of the
-    #: strict position priority. The box is a one-cycle limit, so the error it
-    #: leaves is carried into the next cycle's seed: with position first, the wrist
-    #: is spent on position cycle after cycle and the orientation error piles up.
-    #: 0 keeps strict priority in the box as well. 0.4 m/rad is the Orion 7P's
-    #: wrist-centre-to-jaw-tip distance (0.403 m in the URDF): turning the wrist by
-    #: θ to serve position moves the jaw tip by about 0.4·θ, so this weight
-    #: prices the two uses of the same wrist motion alike.
+    #: Metres per radian at which a *rate-bounded* solve (a per-call box, one
+    #: cycle's joint travel) prices orientation against position, instead of the
+    #: strict position priority (motion/kinematics.py). The box is a one-cycle
+    #: limit, so the error it leaves is carried into the next cycle's seed: with
+    #: position first the wrist is spent on position cycle after cycle and the
+    #: orientation error piles up. 0 keeps strict priority in the box as well.
+    #: 0.4 m/rad is the Orion 7P's wrist-centre-to-jaw-tip distance (0.403 m in the
+    #: URDF): turning the wrist by θ to serve position moves the jaw tip by about
+    #: 0.4·θ, so this weight prices the two uses of the same wrist motion alike.
     bounded_orientation_weight: float = 0.4
     #: Extra damping per squared residual (Levenberg-Marquardt style): keeps the
     #: steps towards an unreachable target from overshooting.

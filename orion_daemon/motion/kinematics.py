@@ -15,8 +15,15 @@ at that position) and reports ``saturated=True``.
 
 Inside a per-call box (the controller's one-cycle rate bound) the error left
 is carried into the next cycle, and strict priority spends the wrist on
-position cycle after cycle; there position and orientation are traded as one
-weighted error (``bounded_orientation_weight`` m/rad), solved exactly in the box.
+position cycle after cycle (robustness case 09: 13-14° of IK orientation error
+on 3° of vehicle rotation). There the step is the exact optimum in the box
+(:func:`~.linalg.box_qp`) of one error: the six rows in metres (orientation
+times ``bounded_orientation_weight``), each priced relative to its own size at
+the start of the solve (``BOX_FLOOR_M`` at least), so that no channel with
+little to correct is made worse to serve one with much. With all rows at one
+price, a 20 cm circle in x-y at 20 cm/s, too fast for the arm, had the z it
+did not ask for drift from 1.15 to 4.11 cm RMS (the pinned strict step's
+figure against the equal-price box step's).
 """
 
 from __future__ import annotations
@@ -42,6 +49,10 @@ if TYPE_CHECKING:
 #: by ``IkParams.damping``; the projector must stay (almost) exact, or orientation
 #: leaks into the position task at an unreachable target.
 _PROJECTOR_EPS2 = 1e-10
+
+#: In a rate-bounded solve an error row smaller than this (m; orientation rows
+#: at the jaw tip) is priced as if it were this large (see ``_row_weights``).
+BOX_FLOOR_M = 0.005
 
 #: Consecutive refused steps after which the iterate counts as stationary.
 _MAX_REJECTIONS = 3
@@ -123,6 +134,7 @@ class ArmKinematics:
         self._damp_full = params.damping**2 * np.eye(nq)
         self._geometry = wrist_geometry(model, self._frame_id)
         self._trade = 0.0  # m/rad of the weighted step in a box; 0: strict priority
+        self._price: FloatArray | None = None  # the box step's row weights, fixed per solve
 
     @property
     def nq(self) -> int:
@@ -185,6 +197,7 @@ class ArmKinematics:
         hi = full[1] if upper is None else np.minimum(full[1], upper)
         self._lo, self._hi = lo, np.maximum(hi, lo)
         self._trade = self._params.bounded_orientation_weight
+        self._price = None
         try:
             return self._solve(target, q_seed)
         finally:
@@ -277,7 +290,7 @@ class ArmKinematics:
         # Steps are accepted only if they lower pos_err + merit_weight * ori_err:
         # one radian of orientation is worth one position tolerance (in a
         # rate-bounded solve: the weighted step's weight).
-        merit_weight = self._trade if self._trade > 0.0 else p.position_tolerance_m
+        merit_weight = p.position_tolerance_m
         progress_floor = 1e-2 * p.position_tolerance_m
         radius = p.max_step_rad
         last_step = radius
@@ -292,9 +305,9 @@ class ArmKinematics:
             if pos_err <= p.position_tolerance_m and ori_err <= p.orientation_tolerance_rad:
                 converged = True
                 break
-            merit = pos_err + merit_weight * ori_err
+            merit = self._merit(e, pos_err, ori_err, merit_weight)
             if prev is not None:
-                prev_merit = prev[3] + merit_weight * prev[4]
+                prev_merit = self._merit(prev[2], prev[3], prev[4], merit_weight)
                 worse = not merit < prev_merit  # also catches NaN
                 if full_steps and (worse or pos_err + ori_err > 0.5 * (prev[3] + prev[4])):
                     full_steps = False  # not Newton-like progress: target may be out of reach
@@ -456,16 +469,36 @@ class ArmKinematics:
     def _box_step(
         self, J: FloatArray, e: FloatArray, q: FloatArray, lam2: float
     ) -> FloatArray | None:
-        """``argmin |Jp·dq − ep|² + w²·|Jo·dq − eo|² + λ²·|dq|²`` with ``q + dq`` in the box.
+        """``argmin |P·(e − J·dq)|² + λ²·|dq|²`` with ``q + dq`` in the box.
 
-        Exact (:func:`~.linalg.box_qp`); the rate-bound box is a few milliradians
-        wide, so the linear model holds over all of it.
+        ``P``: the row prices (:meth:`_row_weights`). Exact (:func:`~.linalg.box_qp`);
+        the rate-bound box is a few milliradians wide, so the linear model holds
+        over all of it.
         """
-        weights = np.array([1.0, 1.0, 1.0, self._trade, self._trade, self._trade])
+        weights = self._row_weights(e)
         Jw, ew = J * weights[:, None], e * weights
         H = Jw.T @ Jw
         H.flat[:: self._nq + 1] += lam2
         return box_qp(H, Jw.T @ ew, self._lo - q, self._hi - q)
+
+    def _row_weights(self, e: FloatArray) -> FloatArray:
+        """Each error row priced relative to its own size at the solve's start.
+
+        Rows in metres (orientation times ``_trade``), each divided by
+        ``hypot(row, BOX_FLOOR_M)``: a channel with little to correct is not
+        made worse to serve one with much (a circle in x-y must not push z).
+        """
+        if self._price is None:
+            w = np.array([1.0, 1.0, 1.0, self._trade, self._trade, self._trade])
+            self._price = w / np.sqrt((w * e) ** 2 + BOX_FLOOR_M**2)
+        return self._price
+
+    def _merit(self, e: FloatArray, pos_err: float, ori_err: float, weight: float) -> float:
+        """What a step must lower: the box step's own objective, else pos + weight·ori."""
+        if self._trade > 0.0:
+            r = self._row_weights(e) * e
+            return math.sqrt(float(r @ r))
+        return pos_err + weight * ori_err
 
     def _priority_step(
         self, J: FloatArray, e: FloatArray, lam_pos2: float, lam_ori2: float, share: float
