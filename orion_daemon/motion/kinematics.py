@@ -274,22 +274,22 @@ class ArmKinematics:
         iteration and no limit is touched) it takes the plain damped Gauss-Newton
         step on the full 6-D error, which for a reachable target ends at the same
         solution as the prioritised step and costs a third of it. From the first
-        sign of trouble it switches to the prioritised, limit-aware step for the
-        rest of the solve, so every non-converged result is that scheme's optimum.
+        sign of trouble it switches to the prioritised, limit-aware step (in a
+        box: the priced box step) for the rest of the solve, so every
+        non-converged result is that scheme's optimum.
 
         A step that does not improve the merit (position error plus a token
-        weight on orientation) is taken back and retried with a smaller trust
-        radius and a smaller share of the orientation step: moving in the
-        position task's null space changes the position at second order, and
-        without this a large orientation error would keep pushing the position
-        off its optimum. When steps stop making progress the pose is a
-        stationary point: ``saturated``.
+        weight on orientation; in a box, the priced norm) is taken back and
+        retried with a smaller trust radius and a smaller share of the
+        orientation step: moving in the position task's null space changes the
+        position at second order, and without this a large orientation error
+        would keep pushing the position off its optimum. When steps stop making
+        progress the pose is a stationary point: ``saturated``.
         """
         p = self._params
         lo, hi = self._lo, self._hi
-        # Steps are accepted only if they lower pos_err + merit_weight * ori_err:
-        # one radian of orientation is worth one position tolerance (in a
-        # rate-bounded solve: the weighted step's weight).
+        # Steps must lower the merit (_merit): pos_err + merit_weight * ori_err,
+        # one radian of orientation worth one position tolerance; in a box the priced norm.
         merit_weight = p.position_tolerance_m
         progress_floor = 1e-2 * p.position_tolerance_m
         radius = p.max_step_rad

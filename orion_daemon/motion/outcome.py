@@ -38,12 +38,12 @@ compensation again.
 
 Not covered: compensating the position moves the wrist as well, and where
 the arm cannot do both the orientation channel's gain cannot win back what
-the position took. Within one cycle's joint travel (the controller's rate
-bound) the IK itself trades the two (``IkParams.bounded_orientation_weight``);
-at the edge of the workspace it keeps the position first. Scaling the
-position channels down for the orientation's sake was tried and rejected: at
-the workspace edge of ``drift_loose_station`` it traded 1.3 → 7.8 cm RMS of
-position (x) for 4.7° → 2.0° of orientation.
+the position took. That trade is the IK's: the controller's solves are all
+rate-bounded, and there the IK prices each error row against its own size
+(``IkParams.bounded_orientation_weight``, motion/kinematics.py). Scaling the
+position channels down for the orientation's sake was tried before that and
+rejected: at the workspace edge of ``drift_loose_station`` it traded
+1.3 → 7.8 cm RMS of position (x) for 4.7° → 2.0° of orientation.
 
 A channel with (almost) nothing to correct (``MEASURABLE``) stays at full
 compensation, and no target moves before the observations span half the
