@@ -67,10 +67,6 @@ class AxisFilter:
         """(Re)start at a position fix ``z``; ``prior`` holds the diagonal covariance."""
         raise NotImplementedError
 
-    def shift(self, z: float, var_z: float) -> None:
-        """Move the position estimate to ``z`` keeping the motion (after a jump)."""
-        raise NotImplementedError
-
     def commit(self, t: float, x: list[float], P: list[list[float]], fix: bool) -> None:
         self.t = t
         self.x = x
@@ -149,13 +145,6 @@ class CAAxis(AxisFilter):
         self.P = [[prior[i] if i == j else 0.0 for j in range(3)] for i in range(3)]
         self.n = 1
         self.rejects = 0
-
-    def shift(self, z: float, var_z: float) -> None:
-        self.x[0] = z
-        row = self.P[0]
-        for i in range(3):
-            row[i] = self.P[i][0] = 0.0
-        row[0] = var_z
 
 
 class HarmonicAxis(AxisFilter):
@@ -243,14 +232,6 @@ class HarmonicAxis(AxisFilter):
         self.P = [[prior[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
         self.n = 1
         self.rejects = 0
-
-    def shift(self, z: float, var_z: float) -> None:
-        jump = z - self.x[0]
-        self.x[0] = z
-        self.x[2] += jump
-        for i in range(4):
-            self.P[0][i] = self.P[i][0] = 0.0
-        self.P[0][0] = var_z
 
     def clamp(self) -> None:
         """``w`` into its range; the centre no farther than the acceleration bound allows.
