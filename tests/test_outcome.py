@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -135,6 +135,41 @@ def test_an_arm_that_does_not_move_leaves_the_gain_alone() -> None:
             assert gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), fk)
         t = round(t + COMP_DT, 9)
     assert gain.target == (1.0, 1.0, 1.0, 1.0)
+
+
+def _overshooting_arm(gain_of_t: Callable[[float], float]) -> OutcomeGain:
+    """An arm that moves 3× the x correction it is sent, at once, while the x gain
+    it is sent follows ``gain_of_t``; 16 s, a fix every 0.2 s."""
+    gain = OutcomeGain(window_s=10.0, margin=MARGIN, floor=FLOOR, fade_s=5.0)
+    p0 = np.array([1.0, 0.0, -0.5])
+    reference = pin.SE3(np.eye(3), p0)
+
+    def fk(q: Sequence[float]) -> pin.SE3:
+        return pin.SE3(np.eye(3), np.array(q[0:3]))
+
+    t = 0.0
+    while t < 16.0:
+        d = 0.1 * math.sin(2.0 * math.pi * t / 6.0)
+        g = gain_of_t(t)
+        tool = (p0[0] - 3.0 * g * d, p0[1], p0[2])
+        gain.record(t, tool, reference, pin.SE3.Identity(), (g, 1.0, 1.0, 1.0), (-d, 0, 0, 0))
+        if round(t / COMP_DT) % 10 == 0:
+            gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), fk)
+        t = round(t + COMP_DT, 9)
+    return gain
+
+
+def test_a_channel_whose_gain_is_moving_is_not_observed() -> None:
+    """The arm's position answers the gain of a servo lag before: a fix while the
+    gain moves is no evidence of the arm's outcome per unit gain (divided by
+    the gain of the moment, a falling gain reads as an overshooting arm and
+    drives the gain down further). Steady, the same overshoot is measured
+    (k* = 1/3, target = margin·k*); falling by 0.05 per second, it is not."""
+    steady = _overshooting_arm(lambda t: 1.0)
+    assert steady.target[0] == pytest.approx(MARGIN / 3.0, rel=0.02)
+    falling = _overshooting_arm(lambda t: 1.0 - 0.05 * t)
+    assert falling.target[0] == 1.0
+    assert falling.observations == steady.observations  # the other channels still are
 
 
 def test_scale_goal_scales_per_world_axis() -> None:

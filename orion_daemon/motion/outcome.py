@@ -53,6 +53,15 @@ navigation noise in ``u`` is uncorrelated with ``c``, so ``E[u·a]`` is
 unbiased by it. The gains move towards their targets at no more
 than ``1/fade_s`` per second.
 
+``a = c/g`` holds only while ``g`` is steady: the arm's position at ``t``
+answers the gains of a servo lag before, so while a gain falls ``c/g``
+overstates the achievement per unit gain, ``k*`` reads low, and the gain
+falls further (case39 of ``tools/bench_robustness.py``: x and z gains down
+to 0.16 over 25–30 s, tool RMS 4.91/4.44/3.89 cm; observed only while
+steady, the gains stay at 1 and the RMS is 2.33/4.11/2.08 cm).
+A channel whose gain moved by more than ``STEADY_GAIN`` over the
+``SETTLE_S`` before a fix is therefore not observed at that fix.
+
 Pure math: no clock, no I/O.
 """
 
@@ -85,6 +94,12 @@ MIN_SPAN = 0.5
 STILL = 1e-4
 #: A history entry farther than this from a fix's time is not matched to it, s.
 MATCH_S = 0.1
+#: The arm's position at a fix reflects the gains of up to this long before
+#: (servo lag): a channel whose gain moved by more than STEADY_GAIN over it is
+#: not observed, since dividing its correction by the gain of the moment would
+#: read a falling gain as an arm that overshoots and drive the gain down further.
+SETTLE_S = 0.5
+STEADY_GAIN = 0.02
 #: A channel whose full-gain correction (RMS over the window) is smaller than
 #: this is left at full compensation: it is hardly asked to move, so it can
 #: neither help nor hurt by more, and k* is then noise (m; rad).
@@ -176,6 +191,7 @@ class OutcomeGain(SlewedGains):
         entry = self._at(t)
         if entry is None:
             return False
+        before = self._at(t - SETTLE_S)
         ref_w = entry.latched_arm * entry.reference
         unc_w = worldMarm * entry.reference
         act_w = worldMarm * fk(entry.q_fb)
@@ -188,6 +204,8 @@ class OutcomeGain(SlewedGains):
             g = entry.gains[i]
             if g < 0.5 * self.floor:
                 continue  # (nearly) nothing was sent: nothing to measure
+            if before is not None and abs(before.gains[i] - g) > STEADY_GAIN:
+                continue  # the arm still answers an earlier gain
             sent2 = entry.sent[i] ** 2
             if i == ROTATION:
                 ui = u_rot
