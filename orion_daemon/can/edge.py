@@ -103,8 +103,14 @@ def _errno_name(code: int | None) -> str | None:
     return None if code is None else errno.errorcode.get(code, str(code))
 
 
+#: Frames read from a bus per wake-up of the loop, at most: a flood holds the
+#: loop for no longer than this many frames before timers and the other bus run.
+RX_BATCH = 8
+
+
 class _GuardedNotifier(can.Notifier):
-    """python-can's Notifier, with its event-loop receive path made failure-proof.
+    """python-can's Notifier, with its event-loop receive path made failure-proof
+    and batched.
 
     On a bus with a descriptor the Notifier reads from ``loop.add_reader``'s
     callback, which lets a receive error (``OSError: [Errno 100] Network is
@@ -114,8 +120,15 @@ class _GuardedNotifier(can.Notifier):
     """
 
     def _on_message_available(self, bus: can.BusABC) -> None:
+        # Up to RX_BATCH frames per wake-up (python-can reads one): the frames of
+        # one master or feedback cycle arrive back to back, and each wake-up of
+        # the loop costs more than reading a frame.
         try:
-            super()._on_message_available(bus)
+            for _ in range(RX_BATCH):
+                msg = bus.recv(0)
+                if msg is None:
+                    return
+                self._on_message_received(msg)
         except Exception as exc:  # every receive failure is a bus state, never a crash
             self._on_error(exc)
 
