@@ -226,6 +226,39 @@ def test_status_layout_without_predictor_or_control() -> None:
     assert not any(line.startswith("control") for line in lines)
 
 
+def test_every_subcommand_module_is_listed() -> None:
+    """``SUBCOMMANDS`` is a list, not a discovery (start-up time): it must name
+    every module of the package that defines ``add_subparser``, and only those."""
+    import importlib
+    import pkgutil
+
+    import orion_daemon.cli as package
+    from orion_daemon.cli.main import SUBCOMMANDS
+
+    found = sorted(
+        info.name
+        for info in pkgutil.iter_modules(package.__path__)
+        if hasattr(importlib.import_module(f"orion_daemon.cli.{info.name}"), "add_subparser")
+    )
+    assert list(SUBCOMMANDS) == found
+
+
+def test_orionctl_starts_without_the_heavy_modules() -> None:
+    """A fresh interpreter running ``orionctl --help`` imports none of the
+    daemon's numerical stack and neither ``dataclasses`` nor ``inspect``."""
+    probe = (
+        "import sys; from orion_daemon.cli.main import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "heavy = ('numpy', 'pinocchio', 'can', 'cantools', 'structlog', 'yaml', 'ruckig',"
+        " 'dataclasses', 'inspect')\n"
+        "print(sorted(m for m in heavy if m in sys.modules), file=sys.stderr)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=REPO
+    )
+    assert out.stderr.strip() == "[]"
+
+
 def test_default_socket_is_the_daemons_default(monkeypatch: pytest.MonkeyPatch) -> None:
     assert ControlConfig().socket == DEFAULT_SOCKET
     monkeypatch.delenv("ORION_SOCKET", raising=False)

@@ -11,7 +11,6 @@ start quickly and run on a machine without the daemon's numerical stack;
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -58,15 +57,23 @@ def default_socket() -> Path:
     return Path(os.environ.get(SOCKET_ENV) or DEFAULT_SOCKET)
 
 
-@dataclass
 class Context:
-    """What every subcommand gets: where to connect and where to print."""
+    """What every subcommand gets: where to connect and where to print.
 
-    socket: Path
-    timeout: float
-    out: TextIO
-    err: TextIO
-    debug: bool = False
+    A plain class, not a dataclass: ``dataclasses`` (with ``inspect``) is a
+    tenth of ``orionctl``'s start-up, and every call pays for it.
+    """
+
+    __slots__ = ("debug", "err", "out", "socket", "timeout")
+
+    def __init__(
+        self, socket: Path, timeout: float, out: TextIO, err: TextIO, debug: bool = False
+    ) -> None:
+        self.socket = socket
+        self.timeout = timeout
+        self.out = out
+        self.err = err
+        self.debug = debug
 
     def client(self) -> ControlClient:
         return ControlClient(self.socket, self.timeout)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import pkgutil
 import sys
 import traceback
 from pathlib import Path
@@ -42,16 +41,15 @@ def parser_class(out: TextIO, err: TextIO) -> type[argparse.ArgumentParser]:
     return Parser
 
 
-def subcommand_modules() -> list[Any]:
-    """Every module of this package that defines ``add_subparser``, by name."""
-    import orion_daemon.cli as package
+#: The modules of this package that define ``add_subparser``, by name. Listed,
+#: not discovered: ``pkgutil.iter_modules`` imports ``inspect``, a tenth of
+#: ``orionctl``'s start-up (tests/test_orionctl.py checks the list is complete).
+SUBCOMMANDS = ("mode", "param", "record", "relatch", "reset", "status", "watch")
 
-    mods = []
-    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
-        mod = importlib.import_module(f"{package.__name__}.{info.name}")
-        if hasattr(mod, "add_subparser"):
-            mods.append(mod)
-    return mods
+
+def subcommand_modules() -> list[Any]:
+    """Every subcommand module (:data:`SUBCOMMANDS`), imported."""
+    return [importlib.import_module(f"orion_daemon.cli.{name}") for name in SUBCOMMANDS]
 
 
 def build_parser(out: TextIO, err: TextIO) -> argparse.ArgumentParser:
