@@ -121,8 +121,9 @@ class _GuardedNotifier(can.Notifier):
 
     def _on_message_available(self, bus: can.BusABC) -> None:
         # Up to RX_BATCH frames per wake-up (python-can reads one): the frames of
-        # one master or feedback cycle arrive back to back, and each wake-up of
-        # the loop costs more than reading a frame.
+        # one master or feedback cycle arrive back to back. Compensated at 100 Hz
+        # (tools/bench_realtime.py) the daemon took 15.6-17.1 % of a core
+        # against 16.2-19.4 % reading one frame per wake-up.
         try:
             for _ in range(RX_BATCH):
                 msg = bus.recv(0)

@@ -60,8 +60,8 @@ def default_socket() -> Path:
 class Context:
     """What every subcommand gets: where to connect and where to print.
 
-    A plain class, not a dataclass: ``dataclasses`` (with ``inspect``) is a
-    tenth of ``orionctl``'s start-up, and every call pays for it.
+    A plain class, not a dataclass: every ``orionctl`` call would pay for
+    importing ``dataclasses`` (and ``inspect``; see ``SUBCOMMANDS``).
     """
 
     __slots__ = ("debug", "err", "out", "socket", "timeout")
