@@ -88,14 +88,15 @@ class PaperTuning:
 
 
 #: Result of ``tools/bench_compensation.py --tune-paper`` (see docs/results/README.md).
-PAPER_TUNED = PaperTuning(mu=0.1, lam=0.0, gain=3.0)
+PAPER_TUNED = PaperTuning(mu=0.2, lam=-0.05, gain=3.0)
 
 
 def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
     """The seed paper's method on our plant: eq. 1 predictor, eq. 2 target, PD speed output.
 
-    No feed-forward, no prediction smoothing and no rate-bounded IK (the
-    paper had none of them: everything ``ours`` adds is reset); the output is
+    No feed-forward, no prediction smoothing, no rate-bounded IK, no trust or
+    outcome gains (the paper had none of them: everything ``ours`` adds is
+    reset); the output is
     the paper's speed controller (joint speed proportional to the angle
     delta), run through the limit-keeping velocity stage.
     """
@@ -110,6 +111,7 @@ def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
             feedforward=False,
             prediction_smoothing_s=0.0,
             ik_rate_bound=0.0,
+            trust_margin=0.0,
             outcome_margin=0.0,
             resume_s=0.0,
             output="proportional",
