@@ -126,8 +126,10 @@ def test_controllers_select_their_variants(cfg: Config) -> None:
     # everything ours adds on top of the paper's method is off
     assert cfg.compensation.ik_rate_bound > 0.0
     assert comp.ik_rate_bound == 0.0
-    assert cfg.compensation.trust_margin > 0.0 and cfg.compensation.outcome_margin > 0.0
-    assert comp.trust_margin == 0.0 and comp.outcome_margin == 0.0
+    assert cfg.compensation.trust_margin > 0.0
+    assert cfg.compensation.outcome_margin > 0.0
+    assert comp.trust_margin == 0.0
+    assert comp.outcome_margin == 0.0
     assert comp.resume_s == 0.0
     assert paper.arm == cfg.arm
     assert paper.can == cfg.can
