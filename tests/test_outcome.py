@@ -39,6 +39,11 @@ def cfg() -> Config:
 # ------------------------------------------------------------------ OutcomeGain
 
 
+def _point_fk(q: Sequence[float]) -> pin.SE3:
+    """The toy arms' kinematics: the tool sits at the first three "joints"."""
+    return pin.SE3(np.eye(3), np.array(q[0:3]))
+
+
 def _toy_arm(lag_s: float, duration_s: float = 60.0) -> tuple[float, float, float, OutcomeGain]:
     """A vehicle swaying 10 cm on x (6 s period); an arm whose tool follows the
     correction it is sent ``lag_s`` late. Returns the RMS of the tool's world
@@ -51,9 +56,6 @@ def _toy_arm(lag_s: float, duration_s: float = 60.0) -> tuple[float, float, floa
 
     def d(t: float) -> float:
         return 0.1 * math.sin(w * t)
-
-    def fk(q: Sequence[float]) -> pin.SE3:
-        return pin.SE3(np.eye(3), np.array(q[0:3]))
 
     sent: list[tuple[float, float]] = []  # (t, x-gain used)
     unc, full, ours = [], [], []
@@ -68,7 +70,7 @@ def _toy_arm(lag_s: float, duration_s: float = 60.0) -> tuple[float, float, floa
         asked = (-d(t), 0.0, 0.0, 0.0)  # the full-gain correction, world x
         gain.record(t, (tool_x, p0[1], p0[2]), reference, latched, (g, 1.0, 1.0, 1.0), asked)
         if round(t / COMP_DT) % 10 == 0:  # a fix every 0.2 s
-            gain.observe(t, pin.SE3(np.eye(3), np.array([d(t), 0.0, 0.0])), fk)
+            gain.observe(t, pin.SE3(np.eye(3), np.array([d(t), 0.0, 0.0])), _point_fk)
         if t > 30.0:
             unc.append(d(t))
             full.append(d(t) - d(t_lag))
@@ -124,15 +126,12 @@ def test_an_arm_that_does_not_move_leaves_the_gain_alone() -> None:
     gain = OutcomeGain(window_s=20.0, margin=MARGIN, floor=FLOOR, fade_s=5.0)
     reference = pin.SE3(np.eye(3), np.array([1.0, 0.0, -0.5]))
 
-    def fk(q: Sequence[float]) -> pin.SE3:
-        return pin.SE3(np.eye(3), np.array(q[0:3]))
-
     t = 0.0
     while t < 40.0:
         d = 0.1 * math.sin(t)
         gain.record(t, (1.0, 0.0, -0.5), reference, pin.SE3.Identity(), (1, 1, 1, 1), (-d, 0, 0, 0))
         if round(t / COMP_DT) % 10 == 0:
-            assert gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), fk)
+            assert gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), _point_fk)
         t = round(t + COMP_DT, 9)
     assert gain.target == (1.0, 1.0, 1.0, 1.0)
 
@@ -144,9 +143,6 @@ def _overshooting_arm(gain_of_t: Callable[[float], float]) -> OutcomeGain:
     p0 = np.array([1.0, 0.0, -0.5])
     reference = pin.SE3(np.eye(3), p0)
 
-    def fk(q: Sequence[float]) -> pin.SE3:
-        return pin.SE3(np.eye(3), np.array(q[0:3]))
-
     t = 0.0
     while t < 16.0:
         d = 0.1 * math.sin(2.0 * math.pi * t / 6.0)
@@ -154,7 +150,7 @@ def _overshooting_arm(gain_of_t: Callable[[float], float]) -> OutcomeGain:
         tool = (p0[0] - 3.0 * g * d, p0[1], p0[2])
         gain.record(t, tool, reference, pin.SE3.Identity(), (g, 1.0, 1.0, 1.0), (-d, 0, 0, 0))
         if round(t / COMP_DT) % 10 == 0:
-            gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), fk)
+            gain.observe(t, pin.SE3(np.eye(3), np.array([d, 0.0, 0.0])), _point_fk)
         t = round(t + COMP_DT, 9)
     return gain
 
