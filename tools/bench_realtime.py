@@ -38,7 +38,8 @@ spacing from its kernel timestamps), ``lateness_p99_ms`` and ``overruns``
 bucket's upper edge), ``duration_s``, ``gc_max_ms`` (longest GC pause since
 the daemon started); besides, ``orionctl_status_ms`` (wall time of one
 ``orionctl status`` after the window), ``cpu_sys_pct``, ``compute_p99_ms``,
-``feeder_cpu_pct`` and frame counts. ``no_inputs``: the daemon's CPU share
+``feeder_cpu_pct``, ``task_cpu_pct`` (each task's ticks, % of one core) and
+frame counts. ``no_inputs``: the daemon's CPU share
 with no inputs at all (bypass, timers only; ``--no-inputs S``). ``--json``
 prints ``{"runs": [...], "no_inputs": {...}, ...}``.
 A 10-minute run: ``--duration 600``.
@@ -461,6 +462,7 @@ def one_run(
             spy = None
             if profile is not None:
                 # A sampling profile of the window (py-spy, dev extra), as collapsed stacks.
+                profile.mkdir(parents=True, exist_ok=True)
                 out_txt = profile / f"daemon_{command_hz:g}hz_{load}_{sched}.txt"
                 spy = subprocess.Popen(
                     [str(Path(sys.executable).parent / "py-spy"), "record", "-p", str(daemon.pid),
@@ -531,9 +533,25 @@ def one_run(
             3,
         ),
         "feeder_cpu_pct": round(100 * (fcpu1 - fcpu0) / window, 2),
+        "task_cpu_pct": task_cpu_pct(s0["tasks"], s1["tasks"], window),
         "mode_end": s1["mode"],
         "exit_code": daemon.returncode,
     }
+
+
+def task_cpu_pct(t0: dict[str, Any], t1: dict[str, Any], window: float) -> dict[str, float]:
+    """Each task's compute over the window, % of one core (the daemon's own tick timers).
+
+    What the daemon's CPU figure leaves over is receive callbacks and the loop itself.
+    """
+    out = {}
+    for name, after in t1.items():
+        before = t0[name]["compute"]
+        busy = after["compute"]["mean_us"] * after["compute"]["n"] - (
+            before["mean_us"] * before["n"]
+        )
+        out[name] = round(1e-4 * busy / window, 2)
+    return out
 
 
 def main() -> int:
