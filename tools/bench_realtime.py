@@ -38,8 +38,8 @@ spacing from its kernel timestamps), ``lateness_p99_ms`` and ``overruns``
 bucket's upper edge), ``duration_s``, ``gc_max_ms`` (longest GC pause since
 the daemon started); besides, ``orionctl_status_ms`` (wall time of one
 ``orionctl status`` after the window), ``cpu_sys_pct``, ``compute_p99_ms``,
-``feeder_cpu_pct``, ``task_cpu_pct`` (each task's ticks, % of one core) and
-frame counts. ``no_inputs``: the daemon's CPU share
+``feeder_cpu_pct``, ``task_busy_pct`` (wall time inside each task's ticks, % of
+the window) and frame counts. ``no_inputs``: the daemon's CPU share
 with no inputs at all (bypass, timers only; ``--no-inputs S``). ``--json``
 prints ``{"runs": [...], "no_inputs": {...}, ...}``.
 A 10-minute run: ``--duration 600``.
@@ -533,16 +533,20 @@ def one_run(
             3,
         ),
         "feeder_cpu_pct": round(100 * (fcpu1 - fcpu0) / window, 2),
-        "task_cpu_pct": task_cpu_pct(s0["tasks"], s1["tasks"], window),
+        "task_busy_pct": task_busy_pct(s0["tasks"], s1["tasks"], window),
         "mode_end": s1["mode"],
         "exit_code": daemon.returncode,
     }
 
 
-def task_cpu_pct(t0: dict[str, Any], t1: dict[str, Any], window: float) -> dict[str, float]:
-    """Each task's compute over the window, % of one core (the daemon's own tick timers).
+def task_busy_pct(t0: dict[str, Any], t1: dict[str, Any], window: float) -> dict[str, float]:
+    """Wall time inside each task's ticks over the window, % of it (its compute histogram).
 
-    What the daemon's CPU figure leaves over is receive callbacks and the loop itself.
+    Wall time, not CPU time: the daemon's clock around a tick also counts its
+    send calls, where the loopback transport delivers the datagram to the
+    feeder's socket on the sender's time, and that need not show in ``cpu_pct``
+    (at 100 Hz the command task's share here exceeds what a py-spy profile of
+    the same window sees of it).
     """
     out = {}
     for name, after in t1.items():

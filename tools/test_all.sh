@@ -21,8 +21,8 @@ echo "== import contracts"
 echo "== mypy --strict"
 .venv/bin/mypy
 echo "== pytest"
-# One worker per core: the suite is CPU-bound and its tests share no state (2 cores:
-# 95 s against 187 s serial, measured on this project's CI machine).
+# One worker per core: the suite is CPU-bound (on 2 cores 95 s against 187 s serial,
+# both measured on this project's CI machine).
 .venv/bin/pytest -q -n auto
 echo "== non-editable install"
 bash tools/check_install.sh
