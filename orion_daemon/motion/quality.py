@@ -82,7 +82,12 @@ class AxisGain(SlewedGains):
         if sample.kind is not NavKind.POSE:
             return
         for i, z in zip(sample.axes, sample.values, strict=True):
-            self._fixes[i].append((sample.t, z))
+            fixes = self._fixes[i]
+            fixes.append((sample.t, z))
+            # retarget reads one window back from the last fix: two windows are
+            # kept (a fix delivered up to a window late still finds its own).
+            while fixes[0][0] < sample.t - 2.0 * self.window_s:
+                fixes.popleft()
 
     def retarget(self, residual_ms: Sequence[float]) -> None:
         """New targets from the residuals' mean squares (nan: no score yet, keep)."""

@@ -99,6 +99,12 @@ class ResidualScorer:
             r = wrap_angle(z - predicted) if _IS_ANGLE[i] else z - predicted
             self._res[i].append((t, r))
         self._latest = max(self._latest, t)
+        # Residuals that have left the window never enter it again (the window
+        # ends at the newest fix): a fix's work stays that of one window.
+        start = self._latest - self.window_s
+        for d in self._res:
+            while d and d[0][0] <= start:
+                d.popleft()
         # predictions older than this fix can match no later fix, keep one to bracket
         while len(pt) > 2 and pt[1] <= t:
             pt.popleft()
