@@ -84,8 +84,9 @@ class AxisGain(SlewedGains):
         for i, z in zip(sample.axes, sample.values, strict=True):
             fixes = self._fixes[i]
             fixes.append((sample.t, z))
-            # retarget reads one window back from the last fix: two windows are
-            # kept (a fix delivered up to a window late still finds its own).
+            # retarget reads one window back from the last fix appended; two are
+            # kept, so a fix that arrives out of order (by up to a window) still
+            # sees every fix of its window.
             while fixes[0][0] < sample.t - 2.0 * self.window_s:
                 fixes.popleft()
 

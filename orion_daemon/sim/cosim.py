@@ -96,9 +96,9 @@ def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
 
     No feed-forward, no prediction smoothing, no rate-bounded IK, no trust or
     outcome gains (the paper had none of them: everything ``ours`` adds is
-    reset); the output is
-    the paper's speed controller (joint speed proportional to the angle
-    delta), run through the limit-keeping velocity stage.
+    reset); the output is the paper's speed controller (joint speed
+    proportional to the angle delta), run through the limit-keeping velocity
+    stage.
     """
 
     def paper(cfg: Config) -> Config:
