@@ -14,6 +14,14 @@ from orion_daemon.core.errors import ConfigError
 from orion_daemon.core.records import NavKind, NavSample
 from orion_daemon.motion.predict import Prediction, Predictor, make_predictor, wrap_angle
 from orion_daemon.motion.predict.kalman import KalmanPredictor
+from orion_daemon.motion.predict.kalman_axes import (
+    AxisFilter,
+    CAAxis,
+    FixedPoint,
+    HarmonicAxis,
+    correct,
+    innovation,
+)
 from orion_daemon.motion.predict.paper import PaperPredictor
 from orion_daemon.motion.predict.scorer import ResidualScorer
 from orion_daemon.motion.quality import AxisGain
@@ -309,6 +317,99 @@ def test_extrapolation_is_capped() -> None:
     k = kalman(max_extrapolation_s=2.0)
     feed(k, Ramp((0.0,) * 6, (0.1, 0.0, 0.0, 0.0, 0.0, 0.0)), 0.0, 2.0)
     assert k.predict(100.0).pose == pytest.approx(k.predict(1.8 + 2.0).pose, abs=1e-12)
+
+
+@pytest.mark.parametrize("axis", [CAAxis(1e-3, 0.6), HarmonicAxis(1e-3, 1e-4, 1e-3, 4.0, 0.04)])
+def test_transition_is_the_jacobian_of_the_covariance_step(axis: AxisFilter) -> None:
+    """F·P·Fᵀ + Q from :meth:`transition` equals what :meth:`propagated` computes."""
+    rng = np.random.default_rng(3)
+    n = len(axis.x)
+    axis.x = [0.12, -0.03, 0.05, 0.3][:n]
+    A = rng.standard_normal((n, n))
+    P = A @ A.T * 1e-4
+    dt = 0.37
+    axis.P = [[0.0] * n for _ in range(n)]
+    Q = np.array(axis.propagated(dt)[1])
+    axis.P = P.tolist()
+    F = np.array(axis.transition(axis.x, dt))
+    assert np.array(axis.propagated(dt)[1]) == pytest.approx(F @ P @ F.T + Q, rel=1e-9, abs=1e-15)
+
+
+def test_fixed_point_is_the_rts_smoother_for_a_linear_model() -> None:
+    """On the constant-acceleration axis (linear) the fixed-point estimate of a past
+    instant equals the Rauch-Tung-Striebel smoother's, computed here from the
+    stored filter steps, to rounding."""
+    rng = np.random.default_rng(5)
+    ax = CAAxis(1e-3, 0.6)
+    var_z = 0.003**2
+    ax.start(0.0, 0.0, (var_z, 0.1, 0.1))
+    t0 = 0.9  # between fixes
+    stored: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    fp: FixedPoint | None = None
+    for k in range(1, 20):
+        t = 0.2 * k
+        if fp is None and t > t0:
+            fp = FixedPoint(ax, t0)
+            # the smoother's chain starts at t0: its prior there is the propagated state
+            x0, P0 = ax.propagated(t0 - ax.t)
+            stored.append((t0, np.array(x0), np.array(P0), np.array(x0), np.array(P0)))
+        x, P = ax.propagated(t - ax.t)
+        y, s = innovation(x, P, 0, 0.05 * math.sin(t) + 0.003 * float(rng.standard_normal()), var_z)
+        if fp is not None:
+            fp.measured(ax, t, P, 0, y, s)
+        xp, Pp = np.array(x), np.array(P)
+        x, P = correct(x, P, 0, y, s)
+        ax.commit(t, x, P, fix=True)
+        if fp is not None:
+            fp.committed(ax)
+            stored.append((t, xp, Pp, np.array(x), np.array(P)))
+    assert fp is not None
+    # RTS backward pass from the last step to t0
+    xs, Ps = stored[-1][3], stored[-1][4]
+    for (t_k, _, _, xf, Pf), (t_n, xp, Pp, _, _) in zip(
+        reversed(stored[:-1]), reversed(stored[1:]), strict=True
+    ):
+        F = np.array(ax.transition(xf.tolist(), t_n - t_k))
+        G = Pf @ F.T @ np.linalg.inv(Pp)
+        xs = xf + G @ (xs - xp)
+        Ps = Pf + G @ (Ps - Pp) @ G.T
+    assert np.array(fp.x) == pytest.approx(xs, rel=1e-9, abs=1e-12)
+    assert np.array(fp.P) == pytest.approx(Ps, rel=1e-6, abs=1e-15)
+
+
+@pytest.mark.parametrize("model", ["harmonic", "ca"])
+def test_the_held_estimate_of_an_instant_improves_with_the_fixes_after_it(model: str) -> None:
+    """hold(t0): at once the filter's own estimate of t0; 2 s of noisy fixes later,
+    over 10 seeds, much nearer the truth at t0 than that first estimate."""
+    traj = Sinusoid((0.1, 0.05, 0.02, 0.01, 0.01, 0.02), 0.4)
+    first, later = [], []
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        k = kalman(model=model)
+        assert k.held() is None
+        t0 = 4.03 + 0.017 * seed
+        for i in range(40):
+            t = 0.2 * i
+            if t > t0 and k._held_t is None:
+                k.hold(t0)
+                at_once = k.held()
+                # the filter's own step (propagated) against predict()'s extrapolation
+                # of the same state over < 0.2 s: predict() decays CA's acceleration
+                # (accel_decay_s) and inlines the harmonic series differently
+                assert at_once == pytest.approx(k.predict(t0).pose, abs=1e-3)
+                first.append(np.abs(np.array(at_once) - traj.pose(t0))[:3].max())
+            noisy = tuple(v + 0.005 * float(rng.standard_normal()) for v in traj.pose(t))
+            k.update(pose_fix(t, noisy))
+        held = k.held()
+        assert held is not None
+        later.append(np.abs(np.array(held) - traj.pose(t0))[:3].max())
+        k.hold(None)
+        assert k.held() is None
+    assert np.mean(later) < 0.6 * np.mean(first), (np.mean(later), np.mean(first))
+    paper = paper_taylor()
+    feed(paper, traj, 0.0, 2.0)
+    paper.hold(1.8)
+    assert paper.held() == paper.predict(1.8).pose
 
 
 def test_config_defaults_loading_and_check() -> None:

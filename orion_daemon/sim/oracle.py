@@ -48,6 +48,7 @@ class TruthPredictor:
         self._to_scenario = to_scenario_time
         self._stats = PredictorStats()
         self._last_t = -math.inf
+        self._held_t: float | None = None
 
     def update(self, sample: NavSample) -> bool:
         self._stats.accepted += 1
@@ -85,3 +86,9 @@ class TruthPredictor:
 
     def age(self, t: float) -> float:
         return t - self._last_t
+
+    def hold(self, t: float | None) -> None:
+        self._held_t = t
+
+    def held(self) -> tuple[float, ...] | None:
+        return None if self._held_t is None else self.predict(self._held_t).pose  # the truth

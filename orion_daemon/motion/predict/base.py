@@ -68,6 +68,15 @@ class Predictor(Protocol):
         """Full 6-DOF state extrapolated to ``t`` (usually ``now + lookahead_s``)."""
         ...
 
+    def hold(self, t: float | None) -> None:
+        """Refine the estimate of the pose at the (present or past) instant ``t`` with
+        the fixes that follow it; None: stop."""
+        ...
+
+    def held(self) -> tuple[float, ...] | None:
+        """The best estimate of the pose at the held instant (None: nothing held)."""
+        ...
+
     def reset(self) -> None:
         """Forget the motion estimate (counters are kept)."""
         ...

@@ -20,6 +20,7 @@ from orion_daemon.motion.predict.base import (
 from orion_daemon.motion.predict.kalman_axes import (
     AxisFilter,
     CAAxis,
+    FixedPoint,
     HarmonicAxis,
     correct,
     innovation,
@@ -112,6 +113,8 @@ class KalmanPredictor:
         self._prior = tuple(self._make_prior(i) for i in range(N_AXES))
         self._harmonic = p.model == "harmonic"
         self._axes = self._make_axes()
+        self._held_t: float | None = None
+        self._held: list[FixedPoint | None] = [None] * N_AXES
 
     def _make_prior(self, i: int) -> tuple[float, ...]:
         p = self.params
@@ -143,6 +146,7 @@ class KalmanPredictor:
         self._axes = self._make_axes()
         self._var_live = list(self._var_z)
         self._last_y = [math.nan] * N_AXES
+        self.hold(None)
 
     def _match_noise(self, i: int, y: float, s: float, p00: float) -> float:
         """Covariance matching of axis ``i``'s fix variance from consecutive innovations.
@@ -186,6 +190,26 @@ class KalmanPredictor:
 
     def age(self, t: float) -> float:
         return t - min(ax.t for ax in self._axes)
+
+    def hold(self, t: float | None) -> None:
+        """Refine the estimate of the pose at instant ``t`` with every fix from now on
+        (:class:`~.kalman_axes.FixedPoint` per axis); None: stop."""
+        self._held_t = t
+        self._held = [
+            FixedPoint(ax, t) if t is not None and ax.n > 0 else None for ax in self._axes
+        ]
+
+    def held(self) -> tuple[float, ...] | None:
+        """The best estimate of the pose at the held instant; None when nothing is held.
+
+        An axis that had no fix at the hold, or has restarted since, answers
+        with its estimate from then (or the prediction, if it never had one).
+        """
+        t = self._held_t
+        if t is None:
+            return None
+        fallback = self.predict(t).pose
+        return tuple(fallback[i] if fp is None else fp.x[0] for i, fp in enumerate(self._held))
 
     # ----------------------------------------------------------------- update
 
@@ -245,6 +269,7 @@ class KalmanPredictor:
                         z = _unwrap_near(z, ax.x[0])
                 ax.start(t, z, (self._var_live[i], *self._prior[i][1:]))
                 self._last_y[i] = math.nan
+                self._freeze_held(i)
                 continue
             if gated:
                 # A run of refusals long enough to be believed: the fixes agree
@@ -255,14 +280,25 @@ class KalmanPredictor:
                 st.reinitialised += 1
                 ax.start(t, z, (self._var_live[i], *self._prior[i][1:]))
                 self._last_y[i] = math.nan
+                self._freeze_held(i)
                 continue
             else:
+                fp = self._held[i]
+                if fp is not None:
+                    fp.measured(ax, t, P, 0, y, s)
                 x, P = correct(x, P, 0, y, s)
                 ax.commit(t, x, P, fix=True)
             if isinstance(ax, HarmonicAxis):
                 ax.clamp()
+            if fp is not None:
+                fp.committed(ax)
         st.accepted += 1
         return True
+
+    def _freeze_held(self, i: int) -> None:
+        fp = self._held[i]
+        if fp is not None:
+            fp.frozen = True
 
     def _update_velocity(self, sample: NavSample) -> bool:
         st = self._stats
@@ -298,10 +334,15 @@ class KalmanPredictor:
             st.ignored += 1
             return False
         for ax, x, P, y, s in plans:
+            fp = self._held[axes.index(ax)]
+            if fp is not None:
+                fp.measured(ax, t, P, 1, y, s)
             x, P = correct(x, P, 1, y, s)
             ax.commit(t, x, P, fix=False)  # readiness counts position fixes only
             if isinstance(ax, HarmonicAxis):
                 ax.clamp()
+            if fp is not None:
+                fp.committed(ax)
         st.accepted += 1
         return True
 

@@ -63,6 +63,10 @@ class AxisFilter:
         """Position, rate and acceleration ``h`` seconds after the filter time."""
         raise NotImplementedError
 
+    def transition(self, x: Sequence[float], dt: float) -> list[list[float]]:
+        """The Jacobian of :meth:`propagated`'s state step over ``dt`` at state ``x``."""
+        raise NotImplementedError
+
     def start(self, t: float, z: float, prior: Sequence[float]) -> None:
         """(Re)start at a position fix ``z``; ``prior`` holds the diagonal covariance."""
         raise NotImplementedError
@@ -132,6 +136,9 @@ class CAAxis(AxisFilter):
             [n01, n11, n12],
             [n02, n12, n22],
         ]
+
+    def transition(self, x: Sequence[float], dt: float) -> list[list[float]]:
+        return [[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]]
 
     def extrapolate(self, h: float) -> tuple[float, float, float]:
         p, v, a = self.x
@@ -207,6 +214,24 @@ class HarmonicAxis(AxisFilter):
             [a0[3], a1[3], P2[3], n33],
         ]
 
+    def transition(self, x: Sequence[float], dt: float) -> list[list[float]]:
+        # the rows propagated() builds its covariance with (rows 2 and 3: identity)
+        p, v, c, w = x
+        d = p - c
+        d2 = dt * dt
+        cs, sn, dcs, dsn = _series_cs(w * d2)
+        S = sn * dt
+        W = w * S
+        dC = dcs * d2
+        dS = dsn * d2 * dt
+        dW = S + w * dS
+        return [
+            [cs, S, 1.0 - cs, d * dC + v * dS],
+            [-W, cs, W, -d * dW + v * dC],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+
     def extrapolate(self, h: float) -> tuple[float, float, float]:
         p, v, c, w = self.x
         d = p - c
@@ -247,3 +272,53 @@ class HarmonicAxis(AxisFilter):
             reach = self.a_max / w
             p = self.x[0]
             self.x[2] = min(max(self.x[2], p - reach), p + reach)
+
+
+class FixedPoint:
+    """The state of one axis at a past instant, refined by every measurement since.
+
+    A fixed-point smoother: the filter's state is augmented with ``x(t0)``,
+    which no propagation moves and every update corrects through its
+    covariance ``S`` with the running state (``S ← F·S`` on a step,
+    ``x(t0) += S[row]·y/s`` on a measurement of state ``row``). Exact for a
+    linear model, the extended filter's linearisation for the harmonic one; the
+    same innovations and variances as the filter's own update, so it believes
+    each measurement exactly as much as the filter did.
+    """
+
+    __slots__ = ("P", "S", "base", "frozen", "t", "x")
+
+    def __init__(self, ax: AxisFilter, t0: float) -> None:
+        x0, P0 = ax.propagated(max(0.0, t0 - ax.t))
+        self.x = x0  # the estimate of the state at t0
+        self.P = [row[:] for row in P0]  # its covariance
+        self.S = [row[:] for row in P0]  # cov(running state at self.t, x(t0))
+        self.t = t0
+        self.base = x0  # where the next step is linearised
+        self.frozen = False  # the axis restarted: the estimate stays as it is
+
+    def measured(
+        self,
+        ax: AxisFilter,
+        t: float,
+        P_prior: list[list[float]],
+        row: int,
+        y: float,
+        s: float,
+    ) -> None:
+        """The filter propagated to ``t`` (prior ``P_prior``) and takes ``y`` (variance ``s``)."""
+        if self.frozen:
+            return
+        F = ax.transition(self.base, t - self.t)
+        n = len(F)
+        S = [[sum(F[i][k] * self.S[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
+        c = S[row]
+        self.x = [xi + ci * y / s for xi, ci in zip(self.x, c, strict=True)]
+        self.P = [[self.P[i][j] - c[i] * c[j] / s for j in range(n)] for i in range(n)]
+        k = P_prior[row]
+        self.S = [[S[i][j] - k[i] * c[j] / s for j in range(n)] for i in range(n)]
+        self.t = t
+
+    def committed(self, ax: AxisFilter) -> None:
+        """The filter's corrected state: the next step is linearised there."""
+        self.base = list(ax.x)

@@ -55,8 +55,10 @@ class PaperPredictor:
         self._acc = [0.0] * N_AXES
         self._t = [-math.inf] * N_AXES
         self._n = [0] * N_AXES
+        self._held: tuple[float, ...] | None = None
 
     def reset(self) -> None:
+        self._held = None
         self._pos = [0.0] * N_AXES
         self._vel = [0.0] * N_AXES
         self._acc = [0.0] * N_AXES
@@ -77,6 +79,13 @@ class PaperPredictor:
 
     def age(self, t: float) -> float:
         return t - min(self._t)
+
+    def hold(self, t: float | None) -> None:
+        self._held = None if t is None else self.predict(t).pose
+
+    def held(self) -> tuple[float, ...] | None:
+        """Eq. 1 has no smoother: the estimate from the hold, as then."""
+        return self._held
 
     def update(self, sample: NavSample) -> bool:
         st = self._stats
