@@ -131,6 +131,8 @@ def test_controllers_select_their_variants(cfg: Config) -> None:
     assert comp.trust_margin == 0.0
     assert comp.outcome_margin == 0.0
     assert comp.resume_s == 0.0
+    assert cfg.compensation.latch_at_now
+    assert not comp.latch_at_now
     assert paper.arm == cfg.arm
     assert paper.can == cfg.can
 

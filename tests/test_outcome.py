@@ -211,9 +211,11 @@ def _gap_run(ctl: Controller, gap: tuple[float, float], end: float) -> list[np.n
         if not engaged and now >= 3.0:
             assert ctl.engage(now, Q0, np.zeros(6), hold=True)
             engaged = True
-            latched = ctl.compensator.latched
         if engaged:
             ctl.compensation_tick(now, Q0, nav_fresh=fresh)
+            if now < gap[0]:
+                # the world reference held before the gap (the engage glide is over by then)
+                latched = ctl.compensator.latched
             assert ctl.target is not None
             targets.append(np.array(ctl.target.q))
         now = round(now + COMP_DT, 9)
@@ -288,3 +290,94 @@ def test_a_filter_refused_by_its_own_fixes_starts_over(cfg: Config) -> None:
     assert results[-1]
     assert k._axes[0].x[1] == 0.0
     assert k.predict(5.0).pose[0] == pytest.approx(0.0, abs=1e-9)
+
+
+# ------------------------------------------------------------ engaging
+
+
+@dataclasses.dataclass
+class EngageRun:
+    t0: float
+    first: pin.SE3  # the latch made at engage
+    targets: list[np.ndarray]
+
+
+def _engage_run(
+    ctl: Controller, noise_m: float, t_engage: float, end: float, seed: int = 7
+) -> EngageRun:
+    """The drift above, 5 Hz fixes with ``noise_m`` of position noise (seeded)."""
+    rng = np.random.default_rng(seed)
+    next_fix = 0.0
+    now = 0.0
+    run: EngageRun | None = None
+    while now < end:
+        if now >= next_fix - 1e-9:
+            pose = drift(next_fix)
+            noisy = tuple(p + noise_m * float(rng.standard_normal()) for p in pose[0:3])
+            ctl.nav_in(NavSample(next_fix, NavKind.POSE, (0, 1, 2), noisy))
+            ctl.nav_in(NavSample(next_fix, NavKind.POSE, (3, 4, 5), pose[3:6]))
+            next_fix += 0.2
+        ctl.predictor_tick(now, nav_fresh=True)
+        if run is None and now >= t_engage:
+            assert ctl.engage(now, Q0, np.zeros(6), hold=True)
+            assert ctl.compensator.latched is not None
+            run = EngageRun(now, pin.SE3(ctl.compensator.latched), [])
+        if run is not None:
+            ctl.compensation_tick(now, Q0, nav_fresh=True)
+            assert ctl.target is not None
+            run.targets.append(np.array(ctl.target.q))
+        now = round(now + COMP_DT, 9)
+    assert run is not None
+    return run
+
+
+def _position(t: float) -> np.ndarray:
+    return np.array(drift(t)[0:3])
+
+
+def test_engaging_holds_the_tool_where_it_was_without_a_step(cfg: Config) -> None:
+    """Exact fixes: the latch starts at the prediction, a lookahead ahead of the
+    vehicle (no step), and glides to the vehicle's pose at the engage instant:
+    the tool is held where it was, not a lookahead's worth of motion further on."""
+    ctl = make_controller(cfg)
+    run = _engage_run(ctl, 0.0, 3.0, 6.0)
+    latched = ctl.compensator.latched
+    assert latched is not None
+    assert not ctl.snapshot(6.0)["gliding"]
+    assert ctl.resumed == 0  # an engage glide is not a resume
+    h = 1e-6
+    velocity = (_position(run.t0 + h) - _position(run.t0 - h)) / (2 * h)
+    ahead = _position(run.t0) + velocity * ctl.predictor.lookahead_s  # x +7.5 mm, y -8.9 mm
+    assert run.first.translation == pytest.approx(ahead, abs=0.001)
+    assert latched.translation == pytest.approx(_position(run.t0), abs=0.001)
+    steps = [float(np.abs(b - a).max()) for a, b in itertools.pairwise(run.targets)]
+    assert max(steps) < 0.005, max(steps)
+
+
+@pytest.mark.parametrize("noise_m", [0.003, 0.01])
+def test_on_noisy_fixes_the_engage_reference_is_nearer_the_vehicle(
+    cfg: Config, noise_m: float
+) -> None:
+    """Noisy fixes, 8 seeds and engage instants: the prediction latched at engage
+    is off by the lookahead's motion and its own error for as long as the latch
+    stands; the glide's end, the predictor's estimate of the vehicle at the
+    engage instant refined by the fixes after it, is much nearer (3.0 against
+    13.4 mm at 3 mm of noise, 7.0 against 30.5 mm at 10 mm, means over 12 seeds)."""
+    errors: dict[bool, list[float]] = {False: [], True: []}
+    for seed in range(8):
+        for latch_at_now in (False, True):
+            ctl = make_controller(cfg, latch_at_now=latch_at_now)
+            run = _engage_run(ctl, noise_m, 3.0 + 0.07 * seed, 6.0, seed)
+            latched = ctl.compensator.latched
+            assert latched is not None
+            err = float(np.linalg.norm(latched.translation - _position(run.t0)))
+            errors[latch_at_now].append(err)
+    assert np.mean(errors[True]) < 0.5 * np.mean(errors[False]), errors
+
+
+def test_engaging_without_latch_at_now_holds_the_prediction(cfg: Config) -> None:
+    ctl = make_controller(cfg, latch_at_now=False)
+    run = _engage_run(ctl, 0.0, 3.0, 5.0)
+    latched = ctl.compensator.latched
+    assert latched is not None
+    assert latched.isApprox(run.first, 1e-12)

@@ -247,6 +247,15 @@ class CompensationParams:
     #: (never shorter than ``fade_s``), m/s and rad/s.
     resume_speed_m_s: float = 0.05
     resume_speed_rad_s: float = 0.05
+    #: Engaging holds the tool where it is at that instant: ``P_0`` is the
+    #: vehicle's pose then (the seed paper's definition), estimated by the
+    #: predictor and refined by the fixes that follow (a fixed-point smoother),
+    #: and the latch glides there from the prediction it starts from, so there
+    #: is no step (the glide and speeds of a resume). False: ``P_0`` is the
+    #: prediction at engage itself (zero offset), which holds the tool a
+    #: lookahead's worth of vehicle motion, plus that young prediction's
+    #: error, away from where it was, for as long as the latch stands.
+    latch_at_now: bool = True
     #: Sliding window of the live predictor residual, s.
     residual_window_s: float = 10.0
     #: Per-axis trust in the prediction from its live residuals

@@ -105,7 +105,8 @@ class Blend:
 
 @dataclass(frozen=True, slots=True)
 class _Glide:
-    """The latch moving back to the world reference held before a navigation gap."""
+    """The latch moving to another world reference: the one held before a navigation
+    gap, or at engage the vehicle's pose at the engage instant."""
 
     start: pin.SE3  # worldMvehicle_0 on return (continuous with the target in use)
     xi: FloatArray  # log6(start⁻¹ · reference latch)
@@ -113,6 +114,11 @@ class _Glide:
     anchor_end: tuple[float, ...]
     t0: float
     duration: float
+    #: Engage: the instant whose vehicle pose the reference is; None: a fixed
+    #: reference. The fixes that arrive during the glide refine the
+    #: predictor's estimate of that pose (``Predictor.hold``), and the glide
+    #: follows it.
+    at: float | None = None
 
 
 class Controller:
@@ -257,6 +263,22 @@ class Controller:
         self._gained = None
         self._glide = None
         self._lost = None
+        self.predictor.hold(None)
+
+    def _latch_here(self, now: float, pred: pin.SE3) -> None:
+        """Latch at the prediction (no step), then glide to the vehicle's pose at ``now``.
+
+        The prediction is for a lookahead ahead, and a young filter's is the
+        least certain: latched as it is, the tool would be held that far from
+        where the operator engaged (``latch_at_now``). The predictor holds
+        ``now`` and refines its estimate of it with each fix during the glide.
+        """
+        self._latch(pred, pred)
+        if not self.params.latch_at_now or not self.predictor.ready:
+            return
+        self.predictor.hold(now)
+        here = self.predictor.held() or self.predictor.predict(now).pose
+        self._start_glide(now, pose6_to_se3(here), here, at=now)
 
     def _trusted(self, now: float, pred: pin.SE3) -> pin.SE3:
         """The live prediction with each axis' motion since the latch scaled by its trust."""
@@ -294,7 +316,7 @@ class Controller:
         if pred is None:
             return False
         self._frozen_pred = None
-        self._latch(pred, pred)
+        self._latch_here(now, pred)
         self.blend.set(1.0)
         self.nav_ok = True
         self.resumed = 0
@@ -325,6 +347,7 @@ class Controller:
 
     def disengage(self) -> None:
         self.engaged = False
+        self.predictor.hold(None)
         self.target = None
         self._hold_pose = None
         self._frozen_pred = None
@@ -508,13 +531,24 @@ class Controller:
             end = g.start * pin.exp6(pin.Motion(g.xi))
             self._lost = (now, end, g.anchor_end)
             self._glide = None
+            self.predictor.hold(None)
             return
         latched, anchor = self.compensator.latched, self.gain.anchor_pose
         if latched is not None and anchor is not None:
             self._lost = (now, latched, anchor)
 
-    def _start_glide(self, now: float, reference: pin.SE3, anchor: tuple[float, ...]) -> None:
-        """Move the latch from the one just made (continuous) back to ``reference``."""
+    def _start_glide(
+        self,
+        now: float,
+        reference: pin.SE3,
+        anchor: tuple[float, ...],
+        at: float | None = None,
+    ) -> None:
+        """Move the latch from the one just made (continuous) to ``reference``.
+
+        ``at``: the engage glide, to the vehicle's pose at that instant (see
+        :class:`_Glide`); otherwise a resume, counted in ``resumed``.
+        """
         start = self.compensator.latched
         start_anchor = self.gain.anchor_pose
         if start is None or start_anchor is None:
@@ -526,13 +560,25 @@ class Controller:
             float(np.linalg.norm(xi[0:3])) / p.resume_speed_m_s,
             float(np.linalg.norm(xi[3:6])) / p.resume_speed_rad_s,
         )
-        self._glide = _Glide(pin.SE3(start), xi, start_anchor, anchor, now, duration)
-        self.resumed += 1
+        self._glide = _Glide(pin.SE3(start), xi, start_anchor, anchor, now, duration, at)
+        if at is None:
+            self.resumed += 1
+
+    def _reestimate(self, g: _Glide) -> _Glide:
+        """The engage glide towards the predictor's latest estimate of its instant."""
+        end = self.predictor.held()
+        if end is None or end == g.anchor_end:
+            return g
+        xi = np.asarray(pin.log6(g.start.actInv(pose6_to_se3(end))).vector, dtype=np.float64)
+        self._glide = dataclasses.replace(g, xi=xi, anchor_end=end)
+        return self._glide
 
     def _glide_tick(self, now: float) -> None:
         g = self._glide
         if g is None:
             return
+        if g.at is not None and self.predictor.ready and self._frozen_pred is None:
+            g = self._reestimate(g)
         x = smoothstep5((now - g.t0) / g.duration)
         self.compensator.latch(g.start * pin.exp6(pin.Motion(x * g.xi)))
         self.gain.anchor(
@@ -543,6 +589,7 @@ class Controller:
         )
         if x >= 1.0:
             self._glide = None
+            self.predictor.hold(None)
 
     def _feedforward(
         self,

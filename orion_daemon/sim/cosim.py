@@ -114,6 +114,7 @@ def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
             trust_margin=0.0,
             outcome_margin=0.0,
             resume_s=0.0,
+            latch_at_now=False,
             output="proportional",
             proportional_gain=tuning.gain,
             proportional_kd=tuning.kd,
