@@ -623,9 +623,14 @@ def python_for(user: int) -> str | None:
 
 
 def start_watch(sock_path: Path, tty: int) -> subprocess.Popen[bytes]:
+    """``orionctl watch`` on a terminal. What is under test is its way out (Ctrl-C),
+    not how long it waits for a telemetry line: with the default 5 s, a test
+    process stalled that long under a parallel suite ended it with exit 5 once
+    (a fresh-clone run, 12-24; not seen again in 14 runs), so it waits 30 s."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    cli = ["-m", "orion_daemon.cli.main", "--socket", str(sock_path), "--timeout", "30"]
     return subprocess.Popen(
-        [sys.executable, "-m", "orion_daemon.cli.main", "--socket", str(sock_path), "watch"],
+        [sys.executable, *cli, "watch"],
         stdin=tty,
         stdout=tty,
         stderr=tty,
@@ -688,6 +693,6 @@ async def test_ctrl_c_leaves_the_live_view_cleanly(channel_prefix: str, sock_pat
                 proc.kill()
                 proc.wait()
             os.close(master)
-        assert code == 0
+        assert code == 0, seen[-400:]
         assert seen.endswith(LEAVE.encode())
         assert b"Traceback" not in seen
