@@ -69,8 +69,8 @@ class Predictor(Protocol):
         ...
 
     def hold(self, t: float | None) -> None:
-        """Refine the estimate of the pose at the (present or past) instant ``t`` with
-        the fixes that follow it; None: stop."""
+        """Refine the estimate of the pose at instant ``t`` (the present: at or after
+        the last fix) with the fixes that follow; None: stop."""
         ...
 
     def held(self) -> tuple[float, ...] | None:

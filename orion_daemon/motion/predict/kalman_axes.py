@@ -284,6 +284,11 @@ class FixedPoint:
     linear model, the extended filter's linearisation for the harmonic one; the
     same innovations and variances as the filter's own update, so it believes
     each measurement exactly as much as the filter did.
+
+    ``t0`` is at or after the axis' filter time (an earlier one counts as the
+    filter time). A measurement stamped before ``t0`` (a fix in flight at the
+    hold, stamped its latency back) steps ``S`` back with the model's
+    transition, without the process noise of that interval.
     """
 
     __slots__ = ("P", "S", "base", "frozen", "t", "x")
