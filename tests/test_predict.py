@@ -388,10 +388,12 @@ def test_the_held_estimate_of_an_instant_improves_with_the_fixes_after_it(model:
         k = kalman(model=model)
         assert k.held() is None
         t0 = 4.03 + 0.017 * seed
+        held_yet = False
         for i in range(40):
             t = 0.2 * i
-            if t > t0 and k._held_t is None:
+            if t > t0 and not held_yet:
                 k.hold(t0)
+                held_yet = True
                 at_once = k.held()
                 # the filter's own step (propagated) against predict()'s extrapolation
                 # of the same state over < 0.2 s: predict() decays CA's acceleration

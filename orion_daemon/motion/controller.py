@@ -277,7 +277,8 @@ class Controller:
         if not self.params.latch_at_now or not self.predictor.ready:
             return
         self.predictor.hold(now)
-        here = self.predictor.held() or self.predictor.predict(now).pose
+        here = self.predictor.held()
+        assert here is not None  # just held
         self._start_glide(now, pose6_to_se3(here), here, at=now)
 
     def _trusted(self, now: float, pred: pin.SE3) -> pin.SE3:

@@ -208,6 +208,8 @@ class KalmanPredictor:
         t = self._held_t
         if t is None:
             return None
+        if all(fp is not None for fp in self._held):  # every compensation tick of a glide
+            return tuple(fp.x[0] for fp in self._held if fp is not None)
         fallback = self.predict(t).pose
         return tuple(fallback[i] if fp is None else fp.x[0] for i, fp in enumerate(self._held))
 
@@ -319,7 +321,7 @@ class KalmanPredictor:
         ]
         rot = pin.rpy.rpyToMatrix(rpy[0], rpy[1], rpy[2]).tolist()
         world = [r[0] * body[0] + r[1] * body[1] + r[2] * body[2] for r in rot]
-        plans: list[tuple[AxisFilter, list[float], list[list[float]], float, float]] = []
+        plans: list[tuple[int, AxisFilter, list[float], list[list[float]], float, float]] = []
         for i in range(3):
             ax = axes[i]
             if ax.n == 0 or t - ax.t > p.max_gap_s:
@@ -329,12 +331,12 @@ class KalmanPredictor:
             if y * y > p.gate_chi2 * s:
                 st.rejected_outlier += 1
                 return False
-            plans.append((ax, x, P, y, s))
+            plans.append((i, ax, x, P, y, s))
         if not plans:
             st.ignored += 1
             return False
-        for ax, x, P, y, s in plans:
-            fp = self._held[axes.index(ax)]
+        for i, ax, x, P, y, s in plans:
+            fp = self._held[i]
             if fp is not None:
                 fp.measured(ax, t, P, 1, y, s)
             x, P = correct(x, P, 1, y, s)
