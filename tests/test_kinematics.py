@@ -117,6 +117,23 @@ def test_jacobian_matches_finite_differences(arm: ArmKinematics) -> None:
             assert np.allclose(J[3:, j], ang, atol=1e-5)
 
 
+def test_fk_jacobian_is_fk_and_jacobian_bit_for_bit(arm: ArmKinematics) -> None:
+    """The margin walk relies on it: one pass gives exactly what the two calls give."""
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        q = random_q(rng, arm)
+        M, J = arm.fk_jacobian(q)
+        M_ref = arm.fk(q)
+        assert np.array_equal(M.translation, M_ref.translation)
+        assert np.array_equal(M.rotation, M_ref.rotation)
+        assert np.array_equal(J, arm.jacobian(q))
+    # The pose is a copy: a later pass must not change it.
+    M, _ = arm.fk_jacobian(HOME)
+    kept = M.translation.copy()
+    arm.fk_jacobian(np.zeros(6))
+    assert np.array_equal(M.translation, kept)
+
+
 def test_arm_has_an_own_data_workspace(model: pin.Model) -> None:
     a, b = make_arm(model), make_arm(model)
     pa = a.fk(HOME)

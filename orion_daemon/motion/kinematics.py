@@ -163,6 +163,17 @@ class ArmKinematics:
         pin.forwardKinematics(self._model, self._data, qv)
         return pin.SE3(pin.updateFramePlacement(self._model, self._data, self._frame_id))
 
+    def fk_jacobian(self, q: npt.ArrayLike) -> tuple[pin.SE3, FloatArray]:
+        """``(fk(q), jacobian(q))`` from one pinocchio pass, the same values as the two calls.
+
+        ``computeFrameJacobian`` runs the forward kinematics and updates the tool
+        placement on its way, so a caller that needs both pays for one pass.
+        """
+        qv = np.asarray(q, dtype=np.float64)
+        fid = self._frame_id
+        J = pin.computeFrameJacobian(self._model, self._data, qv, fid, pin.LOCAL_WORLD_ALIGNED)
+        return pin.SE3(self._data.oMf[fid]), np.asarray(J, dtype=np.float64)
+
     def jacobian(self, q: npt.ArrayLike) -> FloatArray:
         """6×nq tool Jacobian, LOCAL_WORLD_ALIGNED: rows 0..2 linear velocity of the
         tool point in base axes, rows 3..5 angular velocity in base axes."""

@@ -10,14 +10,16 @@ where the IK starts to report saturation. The ROV's station keeping can use it
 re-centre the vehicle along the suggested correction.
 
 The path is followed by Euler continuation on the damped Jacobian inverse
-(``J⁺``): from the current joint vector, each step goes half of the remaining
+(``J⁺``): from the current joint vector, each step goes 0.8 of the remaining
 joint-limit distance predicted by the linearisation (at most ``max_step``),
-then the Jacobian is taken again there. The walk stops at a joint limit
-(margin exact to the last step's linearisation), when the tool no longer
-follows the straight path (reach: the arm stretched out or folded onto a
-singularity, detected by the tracking error), or at ``max_travel``. Cost: one
-Jacobian and one 6×6 solve per step and direction, a few hundred microseconds
-for all twelve at the status rate (no IK solves).
+then Newton corrections put it on the exact target and the Jacobian there
+gives the next direction. The walk stops at a joint limit (margin exact to
+the last step's linearisation), when the tool no longer follows the straight
+path (reach: the arm stretched out or folded onto a singularity, detected by
+the tracking error), or at ``max_travel``. Cost: three pinocchio passes
+(pose and Jacobian at once) and three 6×6 solves per trial step, no IK solves;
+``tools/bench_margin.py`` measured 0.165-0.167 ms per step (median) and 28 ms for a
+complete margin, all twelve walks, back to back on the 2-core CI machine.
 
 Pure numerics: no CAN, no clock.
 """
@@ -154,14 +156,12 @@ def _target(armMvehicle: pin.SE3, vehicleMtool0: pin.SE3, k: int, s: float) -> p
     return result
 
 
-def _pose_error(kin: ArmKinematics, q: FloatArray, target: pin.SE3) -> FloatArray:
-    """Twist (arm frame: tool point velocity, angular velocity) from ``fk(q)`` to ``target``."""
-    M = kin.fk(q)
+def _pose_error(M: pin.SE3, target: pin.SE3) -> FloatArray:
+    """Twist (arm frame: tool point velocity, angular rate) from tool pose ``M`` to ``target``."""
+    R = np.asarray(M.rotation)
     e = np.empty(6)
     e[:3] = np.asarray(target.translation) - np.asarray(M.translation)
-    e[3:] = np.asarray(M.rotation) @ pin.log3(
-        np.asarray(M.rotation).T @ np.asarray(target.rotation)
-    )
+    e[3:] = R @ pin.log3(R.T @ np.asarray(target.rotation))
     return e
 
 
@@ -175,24 +175,29 @@ def _walk(
     lo: FloatArray,
     hi: FloatArray,
 ) -> Generator[None, None, float]:
-    """The margin walk of one direction, one trial step per ``next()``; returns the margin."""
+    """The margin walk of one direction, one trial step per ``next()``; returns the margin.
+
+    Each pose the walk visits gets one pinocchio pass (:meth:`ArmKinematics.fk_jacobian`):
+    the tool pose and the Jacobian there serve its error, its correction and, once the
+    step is taken, the next step's direction.
+    """
     rotational = k >= 3
     cap = params.max_travel_rad if rotational else params.max_travel_m
     max_step = params.max_step_rad if rotational else params.max_step_m
     finish = params.finish_rad if rotational else params.finish_m
     resolution = params.resolution_rad if rotational else params.resolution_m
-    vehicleMtool0 = armMvehicle.inverse() * kin.fk(q0)
+    M, J = kin.fk_jacobian(q0)
+    vehicleMtool0 = armMvehicle.inverse() * M
     R = np.asarray(armMvehicle.rotation)
     c = np.asarray(armMvehicle.translation)
     q = q0.copy()
     s = 0.0
     linear = math.inf
     steps = 0
-    det0 = float(np.sign(np.linalg.det(kin.jacobian(q0)))) or 1.0
+    det0 = float(np.sign(np.linalg.det(J))) or 1.0
     while steps < params.max_steps:
         steps += 1
-        J = kin.jacobian(q)
-        u = _task_rate(np.asarray(kin.fk(q).translation), R, c, k) * sign
+        u = _task_rate(np.asarray(M.translation), R, c, k) * sign
         dq = damped_pinv_apply(J, u, params.damping)
         with np.errstate(divide="ignore", invalid="ignore"):
             room = np.where(dq > 0, (hi - q) / dq, np.where(dq < 0, (lo - q) / dq, np.inf))
@@ -205,12 +210,11 @@ def _walk(
             target = _target(armMvehicle, vehicleMtool0, k, sign * (s + step))
             q_next = np.clip(q + step * dq, lo, hi)
             for _ in range(params.corrections):
-                e = _pose_error(kin, q_next, target)
-                q_next = np.clip(
-                    q_next + damped_pinv_apply(kin.jacobian(q_next), e, params.damping), lo, hi
-                )
-            err = _pose_error(kin, q_next, target)
-            J_next = kin.jacobian(q_next)
+                M_c, J_c = kin.fk_jacobian(q_next)
+                e = _pose_error(M_c, target)
+                q_next = np.clip(q_next + damped_pinv_apply(J_c, e, params.damping), lo, hi)
+            M_next, J_next = kin.fk_jacobian(q_next)
+            err = _pose_error(M_next, target)
             # joint motion per vehicle motion over the step (not at one point: right
             # at a passable singularity the instantaneous rate is unbounded)
             rate = float(np.max(np.abs(q_next - q))) / step
@@ -228,7 +232,7 @@ def _walk(
             step *= 0.5
             steps += 1
             yield
-        q = q_next
+        q, M, J = q_next, M_next, J_next
         s += step
         yield
         if s >= cap - 1e-12:
