@@ -16,8 +16,10 @@ Usage (deterministic: the same command prints the same figures)::
     nice -n 10 .venv/bin/python tools/calibrate_plant.py --fit          # coordinate search
     nice -n 10 .venv/bin/python tools/calibrate_plant.py --set kp=12 --set vel_scale=2
 
-Fitted parameters (one value for the whole arm, see :class:`Candidate`):
-servo gain ``kp``, valve lag ``tau_s``, valve ``deadband``, a velocity-limit
+Fitted parameters (one value for the whole arm or for one joint, never for a row;
+see :class:`Candidate`):
+servo gain ``kp`` (the shoulder's and the elbow's their own when set: ``shoulder_kp``,
+``elbow_kp``), valve lag ``tau_s``, valve ``deadband``, a velocity-limit
 scale ``vel_scale`` on the Orion 7P data-sheet limits (plant and planning
 limits alike), the planning acceleration ``accel`` (jerk = 5 × accel, as the
 shipped config) and the testbed's position noise ``nav_sigma_m`` (the gantry's
@@ -83,7 +85,7 @@ ROW_TOL = 0.20
 
 @dataclasses.dataclass(frozen=True)
 class Candidate:
-    """One plant hypothesis: every value applies to the whole arm (no per-row knob)."""
+    """One plant hypothesis: every value applies to the whole arm or one joint (no per-row knob)."""
 
     kp: float = 5.0
     tau_s: float = 0.1
@@ -92,6 +94,11 @@ class Candidate:
     accel: float = 0.6
     #: Position noise of the testbed's position source (the gantry's own readout), m.
     nav_sigma_m: float = 0.003
+    #: Servo gains of the shoulder and the elbow, 1/s (0: ``kp``). Per joint, not per
+    #: row: at the working pose the shoulder carries the tip's z, the elbow (with the
+    #: pitch joint) its x, so the two are told apart by the z and x columns.
+    shoulder_kp: float = 0.0
+    elbow_kp: float = 0.0
 
     def with_(self, **kw: float) -> Candidate:
         return dataclasses.replace(self, **kw)
@@ -101,10 +108,11 @@ def build(c: Candidate, base: ProfileName = "mockup") -> tuple[Config, PlantPara
     """The daemon config and the plant of candidate ``c`` (built on ``base``'s files)."""
     cfg = load_profile_config(base)
     plant = load_profile_plant(base)
+    own_kp = {"shoulder": c.shoulder_kp, "elbow": c.elbow_kp}
     joints = tuple(
         dataclasses.replace(
             j,
-            kp=c.kp,
+            kp=own_kp.get(j.name) or c.kp,
             tau_s=c.tau_s,
             deadband=c.deadband,
             max_velocity=v * c.vel_scale,
@@ -263,6 +271,8 @@ GRID: dict[str, tuple[float, ...]] = {
     "tau_s": (0.05, 0.1, 0.2),
     "deadband": (0.005, 0.01, 0.02),
     "nav_sigma_m": (0.0005, 0.0015, 0.003),
+    "elbow_kp": (0.0, 5.0, 10.0, 15.0, 20.0),
+    "shoulder_kp": (0.0, 45.0, 60.0, 90.0),
 }
 
 
