@@ -672,27 +672,58 @@ async def test_permission_denied_on_the_socket(channel_prefix: str, sock_path: P
             assert await orionctl(sock_path, "status") == (4, "", expected)
 
 
+def _signal_state(pid: int) -> str:
+    """What a stuck child was doing: its signal masks and its system call, from /proc."""
+    fields = ("State", "SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt")
+    try:
+        status = Path(f"/proc/{pid}/status").read_text().splitlines()
+        syscall = Path(f"/proc/{pid}/syscall").read_text().split()[:2]
+    except OSError as exc:
+        return f"unreadable ({exc})"
+    kept = [line.replace("\t", " ") for line in status if line.split(":")[0] in fields]
+    return f"{'; '.join(kept)}; syscall {' '.join(syscall)}"
+
+
+def _drain(fd: int, into: list[bytes]) -> None:
+    """Read a pty master until the child side is gone (EIO), as a terminal does."""
+    with contextlib.suppress(OSError):  # EIO once the child side is gone
+        while chunk := os.read(fd, 65536):
+            into.append(chunk)
+
+
 async def test_ctrl_c_leaves_the_live_view_cleanly(channel_prefix: str, sock_path: Path) -> None:
     async with daemon_at(channel_prefix, sock_path):
         master, slave = pty.openpty()
         proc = await asyncio.to_thread(start_watch, sock_path, slave)
         os.close(slave)
         seen = b""
+        later: list[bytes] = []
+        drain: asyncio.Future[None] | None = None
         try:
             while b"frame 0" not in seen:
                 chunk = await asyncio.to_thread(os.read, master, 65536)
                 assert chunk, f"orionctl ended early: {seen!r}"
                 seen += chunk
+            # Like a terminal, keep reading while it exits: output nobody reads must
+            # not be what keeps it from leaving.
+            drain = asyncio.ensure_future(asyncio.to_thread(_drain, master, later))
+            state = _signal_state(proc.pid)
             proc.send_signal(signal.SIGINT)
-            code = await asyncio.to_thread(proc.wait, 30)
-            with contextlib.suppress(OSError):  # EIO once the child side is gone
-                while chunk := await asyncio.to_thread(os.read, master, 65536):
-                    seen += chunk
+            try:
+                code = await asyncio.to_thread(proc.wait, 30)
+            except subprocess.TimeoutExpired:
+                raise AssertionError(
+                    f"orionctl still running 30 s after SIGINT; before it: {state}; "
+                    f"now: {_signal_state(proc.pid)}; output: {(seen + b''.join(later))[-400:]!r}"
+                ) from None
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+            if drain is not None:
+                await drain  # ends at EIO: the child is gone
             os.close(master)
+        seen += b"".join(later)
         assert code == 0, seen[-400:]
         assert seen.endswith(LEAVE.encode())
         assert b"Traceback" not in seen
