@@ -623,14 +623,25 @@ def python_for(user: int) -> str | None:
 
 
 def start_watch(sock_path: Path, tty: int) -> subprocess.Popen[bytes]:
-    """``orionctl watch`` on a terminal. What is under test is its way out (Ctrl-C),
-    not how long it waits for a telemetry line: with the default 5 s, a test
-    process stalled that long under a parallel suite ended it with exit 5 once
-    (a fresh-clone run, 12-24; not seen again in 14 runs), so it waits 30 s."""
+    """``orionctl watch`` on a terminal, started as a shell starts a foreground job.
+
+    What is under test is its way out (Ctrl-C), not how long it waits for a
+    telemetry line: with the default 5 s, a test process stalled that long
+    under a parallel suite ended it with exit 5 once (a fresh-clone run, 12-24),
+    so it waits 30 s. SIGINT is reset to its default first: a suite started in
+    the background by a non-interactive shell runs with SIGINT ignored, a child
+    inherits that, and Python then installs no KeyboardInterrupt handler
+    (seen on 12-24: ``SigIgn`` had SIGINT and SIGQUIT, ``SigCgt`` nothing). A
+    terminal's foreground job never starts that way."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cli = ["-m", "orion_daemon.cli.main", "--socket", str(sock_path), "--timeout", "30"]
+    argv = [sys.executable, *cli, "watch"]
+    foreground = (
+        "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+        "os.execv(sys.argv[1], sys.argv[1:])"
+    )
     return subprocess.Popen(
-        [sys.executable, *cli, "watch"],
+        [sys.executable, "-c", foreground, *argv],
         stdin=tty,
         stdout=tty,
         stderr=tty,
@@ -672,6 +683,14 @@ async def test_permission_denied_on_the_socket(channel_prefix: str, sock_path: P
             assert await orionctl(sock_path, "status") == (4, "", expected)
 
 
+def _catches_sigint(pid: int) -> bool:
+    """Whether the process has a handler for SIGINT (Python's KeyboardInterrupt)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signal.SIGINT - 1) & 1)
+    return False
+
+
 def _signal_state(pid: int) -> str:
     """What a stuck child was doing: its signal masks and its system call, from /proc."""
     fields = ("State", "SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt")
@@ -708,6 +727,7 @@ async def test_ctrl_c_leaves_the_live_view_cleanly(channel_prefix: str, sock_pat
             # not be what keeps it from leaving.
             drain = asyncio.ensure_future(asyncio.to_thread(_drain, master, later))
             state = _signal_state(proc.pid)
+            assert _catches_sigint(proc.pid), f"orionctl does not catch SIGINT: {state}"
             proc.send_signal(signal.SIGINT)
             try:
                 code = await asyncio.to_thread(proc.wait, 30)
