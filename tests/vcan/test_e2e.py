@@ -128,8 +128,14 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: Every daemon runs at the shipped unit's SCHED_FIFO 10 (schedule_like_the_unit): at
 #: normal priority a slow guest's command lateness p99 was a whole 50 ms period with 39
 #: overruns in 2982 ticks, on an equally slow one at the unit's 25 ms with 3 in 2905.
+#: Master and feedback frames come every 100 ms, half the command rate: on a slow host
+#: (12-24 14:31, fresh clone) the daemon took 77 % and the simulator 82 % of a vCPU
+#: with frames every 50 ms, and commands came at 18.6 of 20 Hz (40 overruns, lateness
+#: p99 a whole period) where a fast one had given 49 and 53 % and 20.05 Hz. Every frame
+#: is a system call into the emulated kernel for its sender, each receiver and the
+#: three recorders, so the input frames are what was cut; the command rate stays.
 TCG_GUEST = RateProfile(
-    "tcg-guest", 20.0, 10.0, 10.0, 0.05, 5.0, truth_hz=10.0, status_hz=5.0, margin_hz=10.0
+    "tcg-guest", 20.0, 10.0, 10.0, 0.1, 5.0, truth_hz=10.0, status_hz=5.0, margin_hz=10.0
 )
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
