@@ -726,7 +726,7 @@ def test_canplayer_fixture_drives_the_daemon(
 
     Only its inputs are played: canplayer sends every frame of a log, and the recorded
     daemon's commands and heartbeats would mix with the live daemon's. In the
-    tcg-guest profile its timestamps are stretched (master and feedback at 50 Hz).
+    tcg-guest profile its timestamps are stretched ×5 (master and feedback at 20 Hz).
     """
     assert rig.sim is None, "the playback needs the buses without the simulator: run it early"
     inputs = tmp_path / "inputs.log"
