@@ -30,8 +30,12 @@ can:
   master:   {bus: arm, period_s: 0.01, timeout_s: 0.1}
   feedback: {bus: arm, period_s: 0.01, timeout_s: 0.1}
   # The DVL (NAV_VELOCITY) is not fitted on every vehicle: its absence is
-  # reported, but navigation stays usable on position and attitude.
-  nav:      {bus: nav, period_s: 0.2,  timeout_s: 1.0, optional_frames: [NAV_VELOCITY]}
+  # reported, but navigation stays usable on position and attitude. Position
+  # sensors run at 1-10 Hz: the nav timeout follows the fixes' own interval
+  # (2.5 of them, at most 3 s), so one lost fix of a 1 Hz USBL is not an
+  # outage, while a 5 Hz sensor keeps the 1 s.
+  nav:      {bus: nav, period_s: 0.2,  timeout_s: 1.0, optional_frames: [NAV_VELOCITY],
+             timeout_intervals: 2.5, max_timeout_s: 3.0}
   command:  {bus: arm}
   status:   {bus: arm}
   reject_log_interval_s: 5.0

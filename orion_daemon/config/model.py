@@ -45,11 +45,31 @@ class InputStream:
     #: fitted: NAV_VELOCITY). Each still has its own age and counter check, and is
     #: reported when missing, but the stream's freshness needs only the others.
     optional_frames: tuple[str, ...] = ()
+    #: A timeout that follows a slow sender (0: off, ``timeout_s`` alone). The stream
+    #: also stays fresh while its age is within this many of its own frame intervals
+    #: (the median of its latest 16, measured on its first required frame), up to
+    #: ``max_timeout_s``: one lost fix of a 1 Hz position sensor is then not an outage.
+    #: A sender faster than ``timeout_s / timeout_intervals`` keeps ``timeout_s``.
+    timeout_intervals: float = 0.0
+    #: The longest that timeout grows to, s (used with ``timeout_intervals`` > 0).
+    max_timeout_s: float = 0.0
 
     def check(self) -> None:
         check_positive("period_s", self.period_s, "a frame period > 0 s")
         if not self.timeout_s > self.period_s:
             raise Invalid("timeout_s", self.timeout_s, f"a timeout > period_s ({self.period_s} s)")
+        if self.timeout_intervals == 0.0:
+            return
+        if not self.timeout_intervals >= 1.5:
+            raise Invalid(
+                "timeout_intervals",
+                self.timeout_intervals,
+                "0 (off) or at least 1.5 frame intervals (one lost frame must not be an outage)",
+            )
+        if not self.max_timeout_s >= self.timeout_s:
+            raise Invalid(
+                "max_timeout_s", self.max_timeout_s, f"a timeout >= timeout_s ({self.timeout_s} s)"
+            )
 
 
 @dataclass(frozen=True, slots=True)

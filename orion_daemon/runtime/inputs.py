@@ -17,10 +17,17 @@ Safety rules kept here:
 * The master vector used for motion is clamped into the joint limits, and the
   master's velocity estimate into the joint velocity limits.
 * A wired deadman counts as released until the first MASTER_AUX says otherwise.
+* A stream with ``timeout_intervals`` (shipped: navigation) has a timeout that
+  follows its sender: ``min(max(timeout_s, timeout_intervals · interval),
+  max_timeout_s)``, ``interval`` the median of its latest 16 frame intervals, so a
+  1 Hz position sensor that loses one fix is not an outage while a 5 Hz one keeps
+  ``timeout_s``.
 """
 
 from __future__ import annotations
 
+import itertools
+from collections import deque
 from collections.abc import Mapping
 
 import numpy as np
@@ -38,6 +45,9 @@ from orion_daemon.core.records import (
 )
 from orion_daemon.runtime.clock import Clock
 
+#: Frame intervals a paced stream's timeout is measured over (their median).
+PACE_INTERVALS = 16
+
 INPUT_ROLES: Mapping[str, tuple[str, ...]] = {
     "master": ("master_a", "master_b", "master_aux"),
     "feedback": ("feedback_a", "feedback_b", "feedback_aux"),
@@ -53,6 +63,7 @@ class Inputs:
         self.clock = clock
         self.limits = cfg.arm.joints
         self.streams = {"master": cfg.can.master, "feedback": cfg.can.feedback, "nav": cfg.can.nav}
+        #: Each stream's timeout now: ``timeout_s``, or the paced one (see the module).
         self.timeouts = {name: s.timeout_s for name, s in self.streams.items()}
         #: The frames each stream's freshness needs (all but its optional ones).
         self.required = {
@@ -60,6 +71,16 @@ class Inputs:
                 r for r in roles if codec.specs[r].name not in self.streams[stream].optional_frames
             )
             for stream, roles in INPUT_ROLES.items()
+        }
+        # Streams whose timeout follows their sender: role paced on -> stream, and the
+        # stream's latest arrival times of that role.
+        self._paced = {
+            self.required[stream][0]: stream
+            for stream, s in self.streams.items()
+            if s.timeout_intervals > 0.0
+        }
+        self._arrivals: dict[str, deque[float]] = {
+            stream: deque(maxlen=PACE_INTERVALS + 1) for stream in self._paced.values()
         }
         # Time of the last accepted frame of each input role (None until received).
         self.frame_t: dict[str, float | None] = {
@@ -80,10 +101,25 @@ class Inputs:
         self._master_prev: tuple[float, np.ndarray] | None = None  # (t, q) for a velocity
         self.master_vel = np.zeros(6)
 
+    def _paced_arrival(self, stream: str, t: float) -> None:
+        """One arrival of a paced stream's frame: its timeout from the latest intervals."""
+        arrivals = self._arrivals[stream]
+        if arrivals and t <= arrivals[-1]:
+            return  # a repeat or a reordering: not an interval
+        arrivals.append(t)
+        if len(arrivals) < 3:
+            return
+        intervals = sorted(b - a for a, b in itertools.pairwise(arrivals))
+        interval = intervals[len(intervals) // 2]
+        s = self.streams[stream]
+        self.timeouts[stream] = min(
+            max(s.timeout_s, s.timeout_intervals * interval), s.max_timeout_s
+        )
+
     def resync(self) -> dict[int, float]:
         """Frame ID -> the time after which its alive counter check starts afresh."""
         return {
-            self.codec.frame_id(role): self.timeouts[stream]
+            self.codec.frame_id(role): self.streams[stream].timeout_s
             for stream, roles in INPUT_ROLES.items()
             for role in roles
         }
@@ -139,27 +175,37 @@ class Inputs:
     def accept(self, rec: Record) -> None:
         """Store an accepted record's values and its frame's receive time."""
         if isinstance(rec, MasterArmHalf):
-            self.frame_t["master_a" if rec.first_joint == 0 else "master_b"] = rec.t
+            role = "master_a" if rec.first_joint == 0 else "master_b"
+            self.frame_t[role] = rec.t
             self.master_q[rec.first_joint : rec.first_joint + 3] = rec.q
             if rec.first_joint == 3:
                 self._note_master_velocity(rec.t)
         elif isinstance(rec, MasterAux):
-            self.frame_t["master_aux"] = rec.t
+            role = "master_aux"
+            self.frame_t[role] = rec.t
             self.master_jaw = rec.jaw
             self.master_comp_request = rec.comp_request
         elif isinstance(rec, ArmFeedbackHalf):
-            self.frame_t["feedback_a" if rec.first_joint == 0 else "feedback_b"] = rec.t
+            role = "feedback_a" if rec.first_joint == 0 else "feedback_b"
+            self.frame_t[role] = rec.t
             self.feedback_q[rec.first_joint : rec.first_joint + 3] = rec.q
         elif isinstance(rec, ArmFeedbackAux):
-            self.frame_t["feedback_aux"] = rec.t
+            role = "feedback_aux"
+            self.frame_t[role] = rec.t
             self.feedback_jaw = rec.jaw
             self.arm_fault = rec.arm_fault
         elif isinstance(rec, NavSample):
-            self.frame_t[_nav_role(rec)] = rec.t
+            role = _nav_role(rec)
+            self.frame_t[role] = rec.t
             self.nav_samples += 1
             if rec.kind is NavKind.POSE:
                 for axis, value in zip(rec.axes, rec.values, strict=True):
                     self.nav_pose[axis] = value
+        else:
+            return
+        stream = self._paced.get(role)
+        if stream is not None:
+            self._paced_arrival(stream, rec.t)
 
     def master_vector(self) -> np.ndarray | None:
         """The master arm's joint vector clamped into the limits, or None if incomplete."""
