@@ -24,7 +24,6 @@ from orion_daemon.motion.predict.kalman_axes import (
 )
 from orion_daemon.motion.predict.paper import PaperPredictor
 from orion_daemon.motion.predict.scorer import ResidualScorer
-from orion_daemon.motion.quality import AxisGain
 from tools.predictor_eval import Ramp, Sinusoid, best_paper_params, circle, evaluate
 
 ALL = (0, 1, 2, 3, 4, 5)
@@ -485,26 +484,22 @@ def test_residual_scorer_gap_and_bounded_memory() -> None:
     assert s.count()[0] == 5
 
 
-def test_scorer_and_trust_keep_only_their_window() -> None:
-    """An hour of 5 Hz fixes: what the scorer and the trust gain keep (and scan on
-    every fix) is one window of them, not everything up to their memory bounds."""
+def test_scorer_keeps_only_its_window() -> None:
+    """An hour of 5 Hz fixes: what the scorer keeps (and scans on every fix, for
+    the residuals and the trust's regression) is one window of them, not
+    everything up to its memory bounds."""
     window = 10.0
     s = ResidualScorer(window_s=window)
-    gain = AxisGain(window_s=window, margin=1.5, fade_s=5.0)
-    gain.anchor((0.0,) * 6)
     for k in range(5 * 3600):
         t = 0.2 * k
         s.record(pred(t - 0.1, x=0.01 * math.sin(t - 0.1)))
         s.record(pred(t + 0.1, x=0.01 * math.sin(t + 0.1)))
-        fix = pose_fix(t, (0.01 * math.sin(t), 0.0, 0.0), axes=(0, 1, 2))
-        s.score(fix)
-        gain.fix(fix)
+        s.score(pose_fix(t, (0.01 * math.sin(t), 0.0, 0.0), axes=(0, 1, 2)))
     per_window = round(5 * window)
     assert max(len(d) for d in s._res) <= per_window
-    assert max(len(d) for d in gain._fixes) <= 2 * per_window + 1
     assert s.count()[0] == per_window
-    gain.retarget(s.robust_ms())
-    assert gain.target[0] == 1.0  # a prediction that follows the motion keeps full trust
+    # a prediction that follows the motion keeps full trust
+    assert s.regression((0.0,) * 6)[0][0] == pytest.approx(1.0, abs=0.01)
 
 
 def test_residual_scorer_live_on_predictor() -> None:

@@ -21,6 +21,8 @@ from orion_daemon.core.records import NavKind, NavSample
 from orion_daemon.motion.compensation import pose6_to_se3
 from orion_daemon.motion.controller import Controller, IkTarget
 from orion_daemon.motion.kinematics import arm_kinematics
+from orion_daemon.motion.predict.base import Prediction
+from orion_daemon.motion.predict.scorer import ResidualScorer
 from orion_daemon.motion.quality import AxisGain
 from tests.harness import load_test_config
 
@@ -131,22 +133,78 @@ def pose_fix(t: float, x: float) -> NavSample:
     return NavSample(t, NavKind.POSE, (0, 1, 2), (x, 0.0, 0.0))
 
 
+def scored(
+    motion: list[float], predicted: list[float], noise: list[float] | None = None
+) -> ResidualScorer:
+    """A scorer fed 5 Hz fixes of x = motion (+ noise) and predictions x = predicted."""
+    s = ResidualScorer(window_s=10.0)
+    zero = (0.0,) * 6
+    for k, (d, p) in enumerate(zip(motion, predicted, strict=True)):
+        t = 0.2 * k
+        s.record(Prediction(t, (p, 0.0, 0.0, 0.0, 0.0, 0.0), zero, zero))
+        s.score(pose_fix(t, d + (noise[k] if noise else 0.0)))
+    return s
+
+
+def test_trust_is_the_least_squares_gain_of_the_prediction() -> None:
+    """The trust gain is what minimises the tool's mean square about the latch:
+    a prediction that overshoots the motion 1.5× is scaled by 1/1.5, an
+    unrelated one is switched off, and sensor noise (half the motion) does not
+    lower the trust in a prediction that is right."""
+    rng = np.random.default_rng(3)
+    d = [0.1 * math.sin(0.2 * k) for k in range(50)]  # x: 7 cm RMS of motion
+    anchor = (0.0,) * 6
+    k, se = scored(d, [1.5 * x for x in d]).regression(anchor)[0]
+    assert k == pytest.approx(1 / 1.5)
+    assert se < 1e-9  # an exact fit
+    unrelated = [0.1 * math.sin(0.2 * k + math.pi / 2) for k in range(50)]
+    assert abs(scored(d, unrelated).regression(anchor)[0][0]) < 0.2
+    noise = list(rng.normal(0.0, 0.035, 50))
+    k, se = scored(d, d, noise).regression(anchor)[0]
+    assert k == pytest.approx(1.0, abs=0.2)
+    assert 0.0 < se < 0.2
+    # an axis never scored has no estimate
+    assert all(math.isnan(k) for k, _ in scored(d, d).regression(anchor)[1:])
+    # at k* the mean square left is below doing nothing, and back to it at 2k*
+    p = [1.5 * x for x in d]
+    k = scored(d, p).regression(anchor)[0][0]
+
+    def ms(g: float) -> float:
+        return sum((x - g * y) ** 2 for x, y in zip(d, p, strict=True))
+
+    assert ms(k) < ms(0.0)
+    assert ms(2 * k) == pytest.approx(ms(0.0))
+
+
+def test_trust_waits_for_half_a_window_of_fixes() -> None:
+    """A filter's first seconds give no estimate (the gain keeps its target)."""
+    d = [0.1 * math.sin(0.2 * k) for k in range(50)]
+    anchor = (0.0,) * 6
+    assert math.isnan(scored(d[:20], [0.3 * x for x in d[:20]]).regression(anchor)[0][0])
+    assert scored(d[:30], [0.3 * x for x in d[:30]]).regression(anchor)[0][0] == pytest.approx(
+        1 / 0.3
+    )
+
+
 def test_trust_falls_towards_no_compensation_when_the_prediction_is_as_bad_as_the_motion() -> None:
-    """An axis whose prediction residual is as large as its motion is scaled down,
-    never past the break-even point, and only as fast as a fade allows."""
-    gain = AxisGain(window_s=10.0, margin=1.5, fade_s=1.0)
+    """An axis whose prediction is no better than no prediction is scaled down
+    to its least-squares gain, never past it, and only as fast as a fade allows."""
+    gain = AxisGain(margin=1.5, fade_s=1.0)
+    nan = (math.nan, math.nan)
+    gain.retarget([(0.3, 0.0), nan, nan, nan, nan, nan])
+    assert gain.target[0] == 1.0  # no latch yet: nothing to scale
     gain.anchor((0.0,) * 6)
-    for k in range(50):
-        gain.fix(pose_fix(0.2 * k, 0.1 * math.sin(0.2 * k)))  # x: 7 cm RMS of motion
-    nan = math.nan
-    gain.retarget([1e-6, nan, nan, nan, nan, nan])  # 1 mm residual: full trust
+    gain.retarget([(0.95, 0.1), nan, nan, nan, nan, nan])  # cannot be told from 1
     assert gain.target[0] == 1.0
-    d2 = 0.1**2 / 2
-    gain.retarget([d2, nan, nan, nan, nan, nan])  # residual as large as the motion
+    gain.retarget([(0.85, 0.05), nan, nan, nan, nan, nan])  # it can
+    assert gain.target[0] == pytest.approx(0.9)
+    gain.retarget([(0.2, 0.3), nan, nan, nan, nan, nan])  # never past 1.5·k*
+    assert gain.target[0] == pytest.approx(0.3)
+    gain.retarget([(-0.3, 0.1), nan, nan, nan, nan, nan])  # anti-correlated: off
+    assert gain.target[0] == 0.0
+    gain.retarget([(0.35, 0.05), nan, nan, nan, nan, nan])
     g = gain.target[0]
-    assert 0.5 <= g <= 0.8  # 1.5 · D²/(D² + R²) = 0.75 with the sample variance
-    # break-even: (1 − g)²·D² + g²·R² below D² (doing nothing)
-    assert (1 - g) ** 2 * d2 + g * g * d2 < d2
+    assert g == pytest.approx(0.4)
     # axes never scored keep their trust
     assert gain.target[1:] == (1.0,) * 5
     # the value follows at no more than 1/fade_s per second

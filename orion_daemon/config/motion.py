@@ -260,9 +260,10 @@ class CompensationParams:
     residual_window_s: float = 10.0
     #: Per-axis trust in the prediction from its live residuals
     #: (:mod:`orion_daemon.motion.quality`): an axis' compensated motion is
-    #: scaled by ``min(1, trust_margin·D²/(D² + R²))`` (D²: the axis' motion,
-    #: R²: its prediction residual); below 2 it never does worse than no
-    #: compensation when the error is independent of the motion. 0 disables.
+    #: scaled by ``min(1, k* + se, trust_margin·k*)``, ``k*`` the least-squares
+    #: gain of the predicted motion on the fixes over ``residual_window_s`` and
+    #: ``se`` its standard error; below 2 it never does worse than no
+    #: compensation over the window. 0 disables.
     trust_margin: float = 1.5
     #: Per world axis and for the orientation, how much of its compensation
     #: the arm turns into stillness, measured live from its feedback

@@ -140,7 +140,7 @@ class Controller:
         self.predictor_cfg = predictor_cfg
         self.predictor: Predictor = make_predictor(predictor_cfg)
         self.scorer = ResidualScorer(params.residual_window_s)
-        self.gain = AxisGain(params.residual_window_s, params.trust_margin, params.fade_s)
+        self.gain = AxisGain(params.trust_margin, params.fade_s)
         self._gained: pin.SE3 | None = None  # the trust-scaled prediction last used
         self.outcome = OutcomeGain(
             params.outcome_window_s,
@@ -199,11 +199,11 @@ class Controller:
             sample = self._nav.popleft()
             self.scorer.score(sample)
             if self.predictor.update(sample) and sample.kind is NavKind.POSE:
-                self.gain.fix(sample)
                 fixes = True
                 t_fix = max(t_fix, sample.t)
-        if fixes and self.params.trust_margin > 0.0:
-            self.gain.retarget(self.scorer.robust_ms())
+        anchor = self.gain.anchor_pose
+        if fixes and self.params.trust_margin > 0.0 and anchor is not None:
+            self.gain.retarget(self.scorer.regression(anchor))
         if fixes and self.engaged and self.outcome.enabled and self.predictor.ready:
             # The vehicle where the predictor now puts it at the fix's time: the
             # arm's outcome is judged against the best estimate there is.

@@ -1,36 +1,41 @@
 """How far to trust the prediction, per vehicle axis, from its own live score.
 
 The compensation moves the arm by the predicted vehicle motion since the
-latch, ``d̂``; what it leaves is ``d − d̂ = r``, the prediction error, which
-the :class:`~orion_daemon.motion.predict.scorer.ResidualScorer` measures
-against every arriving fix. Scaling an axis' compensated motion by ``g``
-leaves ``(1 − g)·d + g·r``; with ``r`` uncorrelated with ``d`` its mean
-square is ``(1 − g)²·D² + g²·R²``, which is below ``D²`` (doing nothing)
-for every ``g < 2·D²/(D² + R²)``. :class:`AxisGain` uses
-``g = min(1, margin·D²/(D² + R²))`` with ``margin`` < 2: full compensation
-while the prediction error is well below the motion (R² ≤ D²·(margin − 1)),
-graded down towards none as it approaches it, and never past the break-even
-point. ``D²`` is the variance of the accepted fixes (the motion's spread; a
-drift away from the latch is counted only as far as the window sees it, on
-the safe side), ``R²`` the robust mean square of the residuals, both over
-the same window. The gain follows its target at no more than ``1/fade_s`` per
-second, so a sudden loss of trust is a fade, never a jump.
+latch, ``û = p − a`` (p the prediction, a the vehicle pose at the latch);
+the motion itself is ``u = z − a``, z the pose a navigation fix later
+reports. Scaling an axis' compensated motion by ``g`` leaves the tool
+``u − g·û`` from where the latch put it, of mean square
+``E[u²] − 2g·E[u·û] + g²·E[û²]``: least at ``k* = E[u·û] / E[û²]``, and
+back to ``E[u²]`` (doing nothing) at ``2k*``. The
+:class:`~orion_daemon.motion.predict.scorer.ResidualScorer` estimates ``k*``
+over its window from every fix and the prediction it had for that time
+(:meth:`~orion_daemon.motion.predict.scorer.ResidualScorer.regression`), and
+:class:`AxisGain` targets ``min(1, k* + se, margin·k*)`` (``se`` the
+estimate's standard error, ``margin`` < 2): full compensation while the
+prediction follows the motion, graded down as it stops doing so, 0 for a
+prediction that moves against it, never past the break-even point. The
+standard error gives a gain that cannot be told from 1 the benefit of the
+doubt: without it, the cap at 1 turns every estimate's scatter below 1 into
+lost compensation on a good prediction (``min(1, k*)`` alone lost up to 4 %
+on the public Table I rows: paper_r10_10_10_s10, mock-up, 3.44 → 3.58 cm
+summed, ``tools/bench_compensation.py``). The sensor's noise is in ``z`` alone,
+not in a prediction made before it, so ``k*`` does not grow or shrink with
+the sensor's noise; an overshooting prediction (``û = 1.5·u``) gets
+``1/1.5``, which a ratio of residual to motion that takes the two as
+independent cannot tell from noise (case23 of ``tools/bench_robustness.py``,
+x: 7.04 → 6.43 cm RMS against 5.83 uncompensated). An estimate waits until
+its axis' fixes span half the window.
+
+The gain follows its target at no more than ``1/fade_s`` per second, so a
+sudden loss of trust is a fade, never a jump.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 
-from orion_daemon.core.records import ANGULAR_AXES, NavKind, NavSample
-
 N_AXES = 6
-_IS_ANGLE = tuple(i in ANGULAR_AXES for i in range(N_AXES))
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class SlewedGains:
@@ -66,52 +71,25 @@ class SlewedGains:
 class AxisGain(SlewedGains):
     """Per-axis trust in the prediction, in [0, 1], slewed in time."""
 
-    def __init__(self, window_s: float, margin: float, fade_s: float) -> None:
+    def __init__(self, margin: float, fade_s: float) -> None:
         super().__init__(N_AXES, fade_s)
-        self.window_s = window_s
         self.margin = margin
-        self._fixes: list[deque[tuple[float, float]]] = [deque(maxlen=2048) for _ in range(N_AXES)]
         self._anchor: tuple[float, ...] | None = None
 
     def anchor(self, pose: Sequence[float]) -> None:
         """The vehicle pose from which the compensated motion counts (at a latch)."""
         self._anchor = tuple(float(x) for x in pose)
 
-    def fix(self, sample: NavSample) -> None:
-        """An accepted pose fix."""
-        if sample.kind is not NavKind.POSE:
+    def retarget(self, k_star: Sequence[tuple[float, float]]) -> None:
+        """New targets ``min(1, k* + se, margin·k*)`` from each axis' least-squares
+        gain and its standard error
+        (:meth:`~orion_daemon.motion.predict.scorer.ResidualScorer.regression`;
+        nan: no estimate yet, keep); a negative ``k*`` targets 0."""
+        if self._anchor is None:
             return
-        for i, z in zip(sample.axes, sample.values, strict=True):
-            fixes = self._fixes[i]
-            fixes.append((sample.t, z))
-            # retarget reads one window back from the last fix appended; two are
-            # kept, so a fix that arrives out of order (by up to a window) still
-            # sees every fix of its window.
-            while fixes[0][0] < sample.t - 2.0 * self.window_s:
-                fixes.popleft()
-
-    def retarget(self, residual_ms: Sequence[float]) -> None:
-        """New targets from the residuals' mean squares (nan: no score yet, keep)."""
-        anchor = self._anchor
-        if anchor is None:
-            return
-        for i in range(N_AXES):
-            r2 = residual_ms[i]
-            fixes = self._fixes[i]
-            if math.isnan(r2) or not fixes:
-                continue
-            start = fixes[-1][0] - self.window_s
-            a = anchor[i]
-            if _IS_ANGLE[i]:
-                ds = [_wrap(z - a) for t, z in fixes if t > start]
-            else:
-                ds = [z - a for t, z in fixes if t > start]
-            # The motion's own spread, not the distance from the anchor: the
-            # anchor is a prediction, and a wrong one must not look like motion.
-            mean = sum(ds) / len(ds)
-            d2 = sum((d - mean) ** 2 for d in ds) / len(ds)
-            total = d2 + r2
-            self._target[i] = 1.0 if total <= 0.0 else min(1.0, self.margin * d2 / total)
+        for i, (k, se) in enumerate(k_star):
+            if not math.isnan(k):
+                self._target[i] = max(0.0, min(1.0, k + se, self.margin * k))
 
     @property
     def anchor_pose(self) -> tuple[float, ...] | None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
+from collections.abc import Sequence
 
 from orion_daemon.config.schema import Invalid, check_positive
 from orion_daemon.core.records import NavKind, NavSample
@@ -49,7 +50,8 @@ class ResidualScorer:
         self.max_match_gap_s = max_match_gap_s
         self._pred_t: deque[float] = deque(maxlen=max_predictions)
         self._pred_pose: deque[tuple[float, ...]] = deque(maxlen=max_predictions)
-        self._res: list[deque[tuple[float, float]]] = [
+        # per axis (fix time, residual, fix value)
+        self._res: list[deque[tuple[float, float, float]]] = [
             deque(maxlen=max_residuals) for _ in range(N_AXES)
         ]
         self._latest = -math.inf
@@ -97,7 +99,7 @@ class ResidualScorer:
         for i, z in zip(sample.axes, sample.values, strict=True):
             predicted = pose0[i] + w * (pose1[i] - pose0[i])
             r = wrap_angle(z - predicted) if _IS_ANGLE[i] else z - predicted
-            self._res[i].append((t, r))
+            self._res[i].append((t, r, z))
         self._latest = max(self._latest, t)
         # Residuals that have left the window never enter it again (the window
         # ends at the newest fix): a fix's work stays that of one window.
@@ -113,7 +115,7 @@ class ResidualScorer:
 
     def _in_window(self, i: int) -> list[float]:
         start = self._latest - self.window_s
-        return [r for (t, r) in self._res[i] if t > start]
+        return [r for (t, r, _) in self._res[i] if t > start]
 
     def rms(self) -> tuple[float, ...]:
         """RMS residual per pose axis over the window; ``nan`` for an axis with none."""
@@ -137,6 +139,52 @@ class ResidualScorer:
             cut = 6.0 * rs[len(rs) // 2]
             kept = [r for r in rs if r <= cut]
             out.append(sum(r * r for r in kept) / len(kept))
+        return tuple(out)
+
+    def regression(self, anchor: Sequence[float]) -> tuple[tuple[float, float], ...]:
+        """Per axis, the least-squares gain of the predicted motion from ``anchor``
+        on the fixes' over the window: ``k* = Σ u·û / Σ û²`` with ``u = z − a``
+        (z the fix, a the anchor) and ``û = u − r`` (the prediction for the fix's
+        time), the residuals :meth:`robust_ms` leaves out left out here too.
+        Scaling the predicted motion by ``k`` leaves the mean square
+        ``Σ(u − k·û)² / n``, least at ``k*`` and back to ``Σu² / n`` (no
+        compensation) at ``2k*``. The fixes' own noise is in ``u`` alone, not in a
+        prediction made before them, so it drops out of ``Σ u·û``: unlike a ratio
+        of residual to motion, ``k*`` does not depend on how noisy the sensor is.
+        An axis' estimate waits until its pairs span half the window: a
+        filter's first seconds say little about the prediction and would
+        swing ``k*``. Each axis gives ``(k*, its standard error)``;
+        ``(nan, nan)`` before that, and for an axis with fewer than three pairs
+        or no predicted motion.
+        """
+        start = self._latest - self.window_s
+        out: list[tuple[float, float]] = []
+        for i in range(N_AXES):
+            window = [(t, r, z) for (t, r, z) in self._res[i] if t > start]
+            pairs = [(r, z) for (_, r, z) in window]
+            if len(pairs) < 3 or self._latest - window[0][0] < 0.5 * self.window_s:
+                out.append((math.nan, math.nan))
+                continue
+            mags = sorted(abs(r) for r, _ in pairs)
+            cut = 6.0 * mags[len(mags) // 2]
+            a = anchor[i]
+            us: list[float] = []
+            ps: list[float] = []
+            for r, z in pairs:
+                if abs(r) > cut:
+                    continue
+                u = wrap_angle(z - a) if _IS_ANGLE[i] else z - a
+                us.append(u)
+                ps.append(u - r)
+            up = sum(u * p for u, p in zip(us, ps, strict=True))
+            pp = sum(p * p for p in ps)
+            if pp <= 0.0 or len(us) < 3:
+                out.append((math.nan, math.nan))
+                continue
+            k = up / pp
+            # the slope's standard error, from the scatter about it
+            left = sum((u - k * p) ** 2 for u, p in zip(us, ps, strict=True))
+            out.append((k, math.sqrt(left / ((len(us) - 1) * pp))))
         return tuple(out)
 
     def count(self) -> tuple[int, ...]:
