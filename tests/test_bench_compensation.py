@@ -113,7 +113,10 @@ def test_controllers_select_their_variants(cfg: Config) -> None:
     assert ours(cfg) == cfg
     oracle = CONTROLLERS["oracle"]
     assert oracle is not None
-    assert oracle(cfg) == cfg  # ours' configuration; its predictor is swapped by the cosim
+    # ours' configuration (its predictor is swapped by the cosim), the truth trusted in full
+    assert oracle(cfg) == dataclasses.replace(
+        cfg, compensation=dataclasses.replace(cfg.compensation, trust_margin=0.0)
+    )
     paper = paper_controller(dataclasses.replace(PAPER_TUNED, mu=0.7, lam=0.1, gain=3.0))(cfg)
     assert paper.predictor.kind == "paper"
     assert (paper.predictor.paper.mu, paper.predictor.paper.lam) == (0.7, 0.1)

@@ -15,7 +15,7 @@ daemon's calibrated one); both must agree on the wire.
 
 The ``oracle`` controller is ``ours`` fed the true future vehicle pose
 (:class:`~orion_daemon.sim.oracle.TruthPredictor`, wired to the simulator's
-vehicle motion): the arm's own limit on that motion.
+vehicle motion) and trusting it in full: the arm's own limit on that motion.
 
 Compensation is engaged by calling ``daemon.request_mode(Mode.COMPENSATED)``
 at the time the scenario's operator flips the "compensate" switch (or at
@@ -66,6 +66,19 @@ DaemonFactory = Callable[[Config, Clock, Mapping[str, BusConfig]], Daemon]
 
 def _unchanged(cfg: Config) -> Config:
     return cfg
+
+
+def _full_trust(cfg: Config) -> Config:
+    """``ours`` with the trust in the prediction off (full trust): for the truth.
+
+    The trust gain judges a prediction by the fixes that arrive later; fed the
+    truth, what it sees is the sensor's own error, stamps off by the
+    latency's jitter included, and a gain below 1 there would make the
+    oracle a weaker reference than the arm allows.
+    """
+    return dataclasses.replace(
+        cfg, compensation=dataclasses.replace(cfg.compensation, trust_margin=0.0)
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,12 +140,12 @@ def paper_controller(tuning: PaperTuning = PAPER_TUNED) -> ConfigOverride:
 #: Config override per named controller; ``None``: the run never engages compensation.
 #: ``"ours"`` is the hardware configuration as shipped (hwconfig/orion7p.yaml);
 #: ``"oracle"`` is the same configuration, its predictor replaced by the truth
-#: (:data:`TRUTH_FED`).
+#: (:data:`TRUTH_FED`) and trusted in full (:func:`_full_trust`).
 CONTROLLERS: dict[str, ConfigOverride | None] = {
     "uncompensated": None,
     "paper": paper_controller(),
     "ours": _unchanged,
-    "oracle": _unchanged,
+    "oracle": _full_trust,
 }
 #: Controllers whose daemon gets the simulator's true vehicle motion as its predictor.
 TRUTH_FED = frozenset({"oracle"})
