@@ -15,7 +15,8 @@ numpy's ``SeedSequence``, none is picked by hand) and run in the in-process
 co-simulation with four controllers on the same plant, the same vehicle
 motion and the same sensor noise: ``uncompensated``, ``paper``, ``ours``
 (hwconfig/orion7p.yaml as shipped, the same file for every case) and
-``oracle`` (``ours`` fed the true future vehicle pose: the arm's own limit).
+``oracle`` (``ours`` fed the true future vehicle pose and trusting it in full:
+the arm's own limit).
 The daemon always runs the shipped configuration; the simulated world runs it
 with the arm's *true* mount pose, which differs from the configured one by the
 case's calibration error.
