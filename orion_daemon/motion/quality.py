@@ -13,7 +13,8 @@ over its window from every fix and the prediction it had for that time
 :class:`AxisGain` targets ``min(1, k* + se, margin·k*)`` (``se`` the
 estimate's standard error, ``margin`` < 2): full compensation while the
 prediction follows the motion, graded down as it stops doing so, 0 for a
-prediction that moves against it, never past the break-even point. The
+prediction that moves against it, never past the break-even point (by the
+estimate). The
 standard error gives a gain that cannot be told from 1 the benefit of the
 doubt: without it, the cap at 1 turns every estimate's scatter below 1 into
 lost compensation on a good prediction (``min(1, k*)`` alone lost up to 4 %

@@ -142,10 +142,11 @@ class ResidualScorer:
         return tuple(out)
 
     def regression(self, anchor: Sequence[float]) -> tuple[tuple[float, float], ...]:
-        """Per axis, the least-squares gain of the predicted motion from ``anchor``
-        on the fixes' over the window: ``k* = Σ u·û / Σ û²`` with ``u = z − a``
-        (z the fix, a the anchor) and ``û = u − r`` (the prediction for the fix's
-        time), the residuals :meth:`robust_ms` leaves out left out here too.
+        """Per axis, the least-squares gain that best turns the predicted motion
+        from ``anchor`` into the motion the fixes report, over the window:
+        ``k* = Σ u·û / Σ û²`` with ``u = z − a`` (z the fix, a the anchor) and
+        ``û = u − r`` (the prediction for the fix's time); the fixes whose
+        residuals :meth:`robust_ms` leaves out are left out here too.
         Scaling the predicted motion by ``k`` leaves the mean square
         ``Σ(u − k·û)² / n``, least at ``k*`` and back to ``Σu² / n`` (no
         compensation) at ``2k*``. The fixes' own noise is in ``u`` alone, not in a
