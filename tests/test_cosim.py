@@ -341,7 +341,8 @@ def test_oracle_is_ours_fed_the_truth(cfg: Config) -> None:
     assert res.engage.ok
     ctl = seen[0].controller
     assert isinstance(ctl.predictor, TruthPredictor)
-    assert ctl.params == cfg.compensation  # the shipped compensation, unchanged
+    # the shipped compensation, the truth trusted in full
+    assert ctl.params == dataclasses.replace(cfg.compensation, trust_margin=0.0)
     assert ctl.predictor.lookahead_s == cfg.predictor.lookahead_s
     dev = res.deviation()
     assert dev.rms_norm_cm < 0.3 * unc.rms_norm_cm
