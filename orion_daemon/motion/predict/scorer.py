@@ -19,6 +19,13 @@ from orion_daemon.motion.predict.base import (
 )
 
 
+def _outlier_cut(magnitudes: list[float]) -> float:
+    """Six times the median residual magnitude (≈ 4σ of a normal): beyond it a
+    residual is an outlier fix's, not the prediction's."""
+    ordered = sorted(magnitudes)
+    return 6.0 * ordered[len(ordered) // 2]
+
+
 class ResidualScorer:
     """Live self-scoring: each prediction against the navigation fix that later arrives.
 
@@ -132,11 +139,11 @@ class ResidualScorer:
         ``nan`` for an axis with none."""
         out = []
         for i in range(N_AXES):
-            rs = sorted(abs(r) for r in self._in_window(i))
+            rs = [abs(r) for r in self._in_window(i)]
             if not rs:
                 out.append(math.nan)
                 continue
-            cut = 6.0 * rs[len(rs) // 2]
+            cut = _outlier_cut(rs)
             kept = [r for r in rs if r <= cut]
             out.append(sum(r * r for r in kept) / len(kept))
         return tuple(out)
@@ -162,16 +169,14 @@ class ResidualScorer:
         out: list[tuple[float, float]] = []
         for i in range(N_AXES):
             window = [(t, r, z) for (t, r, z) in self._res[i] if t > start]
-            pairs = [(r, z) for (_, r, z) in window]
-            if len(pairs) < 3 or self._latest - window[0][0] < 0.5 * self.window_s:
+            if len(window) < 3 or self._latest - window[0][0] < 0.5 * self.window_s:
                 out.append((math.nan, math.nan))
                 continue
-            mags = sorted(abs(r) for r, _ in pairs)
-            cut = 6.0 * mags[len(mags) // 2]
+            cut = _outlier_cut([abs(r) for _, r, _ in window])
             a = anchor[i]
             us: list[float] = []
             ps: list[float] = []
-            for r, z in pairs:
+            for _, r, z in window:
                 if abs(r) > cut:
                     continue
                 u = wrap_angle(z - a) if _IS_ANGLE[i] else z - a
