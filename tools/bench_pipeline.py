@@ -22,6 +22,12 @@ feed-forward two computeFrameJacobian and one 6×6 solve; one ruckig update
 of the configured output interface; the three command encodes; in a tight
 loop on preallocated arrays. cycle_p50_us / floor_us is what the Python around them
 costs (target ≤ 2).
+
+``--gap-ms G``: the default predictor's cycle and floor timed once more with
+a sleep of G ms before each (``cycle_gap_p50_us``, ``floor_gap_us``,
+``gap_ms``), as the daemon's cycles run on the real clock: after each sleep
+the caches are cold, and back-to-back figures understate what a cycle costs
+there.
 """
 
 from __future__ import annotations
@@ -74,7 +80,9 @@ def p(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q * len(s)))]
 
 
-def bench(cfg: Config, kind: Literal["paper", "kalman"], cycles: int) -> dict[str, float]:
+def bench(
+    cfg: Config, kind: Literal["paper", "kalman"], cycles: int, gap_s: float = 0.0
+) -> dict[str, float]:
     cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, kind=kind))
     kin = arm_kinematics(cfg)
     m = cfg.arm.mount
@@ -107,6 +115,8 @@ def bench(cfg: Config, kind: Literal["paper", "kalman"], cycles: int) -> dict[st
         if k % NAV_EVERY == 0:
             for s in nav_samples(t - 0.05):
                 ctl.nav_in(s)
+        if gap_s:
+            time.sleep(gap_s)
         t0 = time.perf_counter()
         rec = codec.decode(fid, payload, t)
         t1 = time.perf_counter()
@@ -149,7 +159,7 @@ def bench(cfg: Config, kind: Literal["paper", "kalman"], cycles: int) -> dict[st
     return {k: round(v, 1) for k, v in out.items()}
 
 
-def floor(cfg: Config, iterations: int, reps: int) -> float:
+def floor(cfg: Config, iterations: int, reps: int, gap_s: float = 0.0) -> float:
     """Median µs of the cycle's library calls alone (see the module docstring)."""
     kin = arm_kinematics(cfg)
     model, data, fid = kin._model, kin._data, kin._frame_id
@@ -178,6 +188,8 @@ def floor(cfg: Config, iterations: int, reps: int) -> float:
     cmd = [*Q_MASTER[0:3], 1.0]
     times: list[float] = []
     for k in range(reps):
+        if gap_s:
+            time.sleep(gap_s)
         t0 = time.perf_counter()
         pin.forwardKinematics(model, data, q)
         pin.updateFramePlacement(model, data, fid)
@@ -204,6 +216,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--cycles", type=int, default=5000)
     ap.add_argument("--config", type=Path, default=REPO / "hwconfig" / "orion7p.yaml")
+    ap.add_argument(
+        "--gap-ms",
+        type=float,
+        default=0.0,
+        help="also time the default predictor's cycle and floor with this sleep before each "
+        "(the command period: caches as cold as on the real clock)",
+    )
+    ap.add_argument("--gap-cycles", type=int, default=1000, help="cycles of the --gap-ms run")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     cfg = load_config(args.config)
@@ -213,6 +233,13 @@ def main() -> int:
         r["floor_us"] = round(floor(cfg, int(r["ik_iterations"]), args.cycles), 1)
         r["cycle_over_floor"] = round(r["cycle_p50_us"] / r["floor_us"], 2)
     default = results[cfg.predictor.kind]
+    if args.gap_ms > 0.0:
+        gap = bench(cfg, cfg.predictor.kind, args.gap_cycles, args.gap_ms / 1e3)
+        default["gap_ms"] = args.gap_ms
+        default["cycle_gap_p50_us"] = gap["cycle_p50_us"]
+        default["floor_gap_us"] = round(
+            floor(cfg, int(default["ik_iterations"]), args.gap_cycles, args.gap_ms / 1e3), 1
+        )
     if args.json:
         print(json.dumps({**default, "predictor": cfg.predictor.kind, "predictors": results}))
         return 0
@@ -232,6 +259,11 @@ def main() -> int:
     print(f"{'predictor':<10}" + "".join(f"{c:>18}" for c in cols))
     for kind, r in results.items():
         print(f"{kind:<10}" + "".join(f"{r[c]:>18}" for c in cols))
+    if args.gap_ms > 0.0:
+        print(
+            f"with {args.gap_ms:g} ms asleep before each cycle: cycle median "
+            f"{default['cycle_gap_p50_us']} µs, floor {default['floor_gap_us']} µs"
+        )
     print("target: whole cycle median < 130 µs (one CAN frame time at 1 Mbit/s), ≤ 2× floor_us")
     return 0
 
