@@ -195,6 +195,82 @@ def test_hard_stops_and_jaw_rate_limit() -> None:
     assert plant.jaw() == params.jaw.max
 
 
+class ReferencePlant:
+    """The plant one sub-step at a time through :meth:`HydraulicJoint.step`, the
+    model's definition: what :meth:`ArmPlant.advance` must equal bit for bit."""
+
+    def __init__(self, params: PlantParams, q0: tuple[float, ...], jaw0: float) -> None:
+        plant = ArmPlant(params, q0, jaw0)
+        self.joints = plant._joints
+        self.setpoint = [j.hold() for j in self.joints]
+        self.jaw = plant.jaw()
+        self.jaw_target = self.jaw
+        self.jaw_step = params.jaw.speed_mps * params.dt
+        self.timeout = params.command_timeout_s * params.internal_rate_hz
+        self.steps = 0
+        self.last_command = -math.inf
+        self.timed_out = True
+        self.lo, self.hi = params.jaw.min, params.jaw.max
+        self.delay = plant._delay
+
+    def command(self, q: tuple[float, ...], jaw: float) -> None:
+        self.setpoint = list(q)
+        self.jaw_target = min(max(jaw, self.lo), self.hi)
+        self.last_command = self.steps
+        self.timed_out = False
+
+    def sub_step(self) -> None:
+        self.steps += 1
+        if not self.timed_out and self.steps - self.last_command > self.timeout:
+            self.timed_out = True
+            self.setpoint = [j.hold() for j in self.joints]
+            self.jaw_target = self.jaw
+        enc = tuple(j.step(s) for j, s in zip(self.joints, self.setpoint, strict=True))
+        err = self.jaw_target - self.jaw
+        if err > self.jaw_step:
+            self.jaw += self.jaw_step
+        elif err < -self.jaw_step:
+            self.jaw -= self.jaw_step
+        else:
+            self.jaw = self.jaw_target
+        self.delay.append((enc, self.jaw))
+
+
+@pytest.mark.parametrize("encoder", ["actuator", "link"])
+def test_advance_equals_the_sub_step_definition_bit_for_bit(encoder: str) -> None:
+    """Whole frames at once (joints run their sub-steps in one call, split where the
+    watchdog fires) against one sub-step at a time: every state and every delayed
+    measurement identical, through saturation, deadband, hard stops, backlash, the
+    jaw's rate limit, integral action and watchdog holds mid-frame."""
+    params = load_plant_params(PLANT_YAML)
+    joints = tuple(dataclasses.replace(j, ki=0.5) if i == 1 else j for i, j in
+                   enumerate(params.joints))  # fmt: skip
+    params = dataclasses.replace(params, joints=joints, encoder=encoder)  # type: ignore[arg-type]
+    rng = np.random.default_rng(4)
+    fast = ArmPlant(params, WORK_POSE, jaw0=0.02)
+    ref = ReferencePlant(params, WORK_POSE, jaw0=0.02)
+    fired = 0
+    for frame in range(600):
+        if rng.random() < 0.9 or frame < 5:  # gaps long enough for the watchdog, now and then
+            q = tuple(w + 0.4 * rng.standard_normal() for w in WORK_POSE)
+            jaw = float(rng.uniform(-0.01, 0.11))
+            fast.command(q, jaw)
+            ref.command(q, jaw)
+        was = fast.timed_out
+        dt = float(rng.choice([0.0004, 0.001, 0.01, 0.0123, 0.05, 0.25]))
+        fast.advance(dt)
+        n = round(fast.time / params.dt) - ref.steps
+        for _ in range(n):
+            ref.sub_step()
+        fired += fast.timed_out and not was
+        assert fast.timed_out == ref.timed_out
+        assert fast.measured() == ref.delay[0]
+        assert fast.true_q() == tuple(j.link for j in ref.joints)
+        assert fast.jaw() == ref.jaw
+        assert fast.setpoint() == tuple(ref.setpoint)
+    assert fired >= 3
+
+
 def test_advance_carries_fractions_of_a_sub_step() -> None:
     plant = ArmPlant(one_joint(), (0.0,))
     plant.advance(0.0004)

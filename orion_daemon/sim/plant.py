@@ -39,6 +39,11 @@ The sub-step runs on plain Python floats: with six joints a numpy version
 spends more time in per-call overhead of small-array operations than in
 arithmetic (measured on the shared 2-core box under load: ~9 µs per 1 ms
 sub-step for six joints in pure Python, ~35 µs vectorised with numpy).
+Between two commands the joints do not interact, so :meth:`ArmPlant.advance`
+runs each joint's sub-steps in one call on local variables
+(:meth:`HydraulicJoint.run`), bit for bit what one :meth:`HydraulicJoint.step`
+after another gives: 8.0 → 7.2 ms of CPU per simulated second with a command
+every 10 ms, 7.9 → 6.4 ms every 100 ms (best of 5 runs of 20 s each, six joints).
 """
 
 from __future__ import annotations
@@ -247,6 +252,58 @@ class HydraulicJoint:
         self.enc = enc
         return enc
 
+    def run(self, setpoint: float, n: int, keep: int) -> list[float]:
+        """:meth:`step` ``n`` times towards one ``setpoint``; the last ``keep`` encoder angles.
+
+        The same arithmetic in the same order as ``n`` calls of :meth:`step`
+        (bit for bit: ``tests/test_sim_models.py``), on local variables:
+        attribute access is most of a sub-step's cost in CPython.
+        """
+        vmax, dt, alpha = self._vmax, self._dt, self._alpha
+        kp_v, ki_v, db, db_scale = self._kp_v, self._ki_v, self._db, self._db_scale
+        qmin, qmax, hb, step = self._qmin, self._qmax, self._half_backlash, self._step
+        on_link = self.encoder_on_link
+        enc, v, a, link, integral = self.enc, self.velocity, self.actuator, self.link, self.integral
+        floor = math.floor
+        out: list[float] = []
+        first_kept = n - keep
+        for k in range(n):
+            error = setpoint - enc
+            u = kp_v * error
+            if ki_v:
+                u += ki_v * integral
+                if -1.0 < u < 1.0:
+                    integral += error * dt
+            if u > 1.0:
+                u = 1.0
+            elif u < -1.0:
+                u = -1.0
+            if u > db:
+                flow = (u - db) * db_scale
+            elif u < -db:
+                flow = (u + db) * db_scale
+            else:
+                flow = 0.0
+            v += alpha * (flow * vmax - v)
+            a += v * dt
+            if a >= qmax:
+                a = qmax
+                v = min(v, 0.0)
+            elif a <= qmin:
+                a = qmin
+                v = max(v, 0.0)
+            if a - link > hb:
+                link = a - hb
+            elif link - a > hb:
+                link = a + hb
+            link = min(max(link, qmin), qmax)
+            enc = floor((link if on_link else a) / step + 0.5) * step
+            if k >= first_kept:
+                out.append(enc)
+        self.enc, self.velocity, self.actuator, self.link = enc, v, a, link
+        self.integral = integral
+        return out
+
     def hold(self) -> float:
         """Freeze the setpoint where the joint is (watchdog); return that setpoint."""
         self.integral = 0.0
@@ -302,30 +359,61 @@ class ArmPlant:
         self._timed_out = False
 
     def advance(self, dt: float) -> None:
-        """Integrate ``dt`` seconds in whole sub-steps; a remainder carries over."""
+        """Integrate ``dt`` seconds in whole sub-steps; a remainder carries over.
+
+        The joints are independent between two commands, so each runs its
+        sub-steps in one call (:meth:`HydraulicJoint.run`); the interval is
+        split where the watchdog fires.
+        """
         if dt < 0:
             raise ValueError(f"dt must be ≥ 0, got {dt}")
         self._residual += dt * self._rate
         n = int(self._residual + 1e-6)
         self._residual -= n
-        joints = self._joints
-        delay = self._delay
-        for _ in range(n):
-            self._steps += 1
-            if not self._timed_out and self._steps - self._last_command_step > self._timeout_steps:
+        if n == 0:
+            return
+        if not self._timed_out:
+            # the first sub-step s with s - last_command > timeout
+            fires = math.floor(self._last_command_step + self._timeout_steps) + 1
+            before = fires - self._steps - 1  # sub-steps before the one it fires at
+            if before < n:
+                self._run(before)
                 self._timed_out = True
-                self._setpoint = [j.hold() for j in joints]
+                self._setpoint = [j.hold() for j in self._joints]
                 self._jaw_setpoint = self._jaw
-            sp = self._setpoint
-            enc = tuple([j.step(s) for j, s in zip(joints, sp)])  # noqa: B905 (hot loop)
-            jaw_err = self._jaw_setpoint - self._jaw
-            if jaw_err > self._jaw_step:
-                self._jaw += self._jaw_step
-            elif jaw_err < -self._jaw_step:
-                self._jaw -= self._jaw_step
+                n -= before
+        self._run(n)
+
+    def _run(self, n: int) -> None:
+        """``n`` sub-steps towards the present setpoints; the delay line keeps its tail."""
+        if n <= 0:
+            return
+        self._steps += n
+        delay = self._delay
+        keep = min(n, delay.maxlen or 1)
+        encs = [j.run(s, n, keep) for j, s in zip(self._joints, self._setpoint, strict=True)]
+        jaws = self._run_jaw(n, keep)
+        delay.extend(zip(zip(*encs, strict=True), jaws, strict=True))
+
+    def _run_jaw(self, n: int, keep: int) -> list[float]:
+        """The jaw's rate limit over ``n`` sub-steps; its last ``keep`` openings."""
+        jaw, target, step = self._jaw, self._jaw_setpoint, self._jaw_step
+        if jaw == target:
+            return [jaw] * keep
+        out: list[float] = []
+        first_kept = n - keep
+        for k in range(n):
+            err = target - jaw
+            if err > step:
+                jaw += step
+            elif err < -step:
+                jaw -= step
             else:
-                self._jaw = self._jaw_setpoint
-            delay.append((enc, self._jaw))
+                jaw = target
+            if k >= first_kept:
+                out.append(jaw)
+        self._jaw = jaw
+        return out
 
     def measured(self) -> tuple[JointVector, float]:
         """Telemetry: quantised encoder angles and jaw, ``feedback_latency_s`` old."""
