@@ -295,6 +295,13 @@ def test_bad_plant_file_names_file_and_key(tmp_path: Path) -> None:
     text = PLANT_YAML.read_text(encoding="utf-8").replace("tau_s: 0.1", "tau: 0.1", 1)
     with pytest.raises(ConfigError, match=r"joints\[0\]\.tau: .*no such key"):
         load_plant_params(write(tmp_path, "plant2.yaml", text))
+    # the sub-step may be coarser than 1 ms (the vcan tier's guest runs 250 Hz), not beyond 5 ms
+    text = PLANT_YAML.read_text(encoding="utf-8")
+    coarse = text.replace("internal_rate_hz: 1000.0", "internal_rate_hz: 250.0", 1)
+    assert load_plant_params(write(tmp_path, "plant3.yaml", coarse)).latency_steps == 0
+    too_coarse = text.replace("internal_rate_hz: 1000.0", "internal_rate_hz: 150.0", 1)
+    with pytest.raises(ConfigError, match=r"internal_rate_hz: got 150"):
+        load_plant_params(write(tmp_path, "plant4.yaml", too_coarse))
 
 
 # --- vehicle ------------------------------------------------------------------------------

@@ -32,7 +32,9 @@ config values in ``hwconfig/sim_plant.yaml``; see
   commanded holds its initial pose.
 
 Time is explicit: :meth:`ArmPlant.advance` integrates ``dt`` seconds in fixed
-sub-steps of ``1 / internal_rate_hz`` (fractions carry over to the next call).
+sub-steps of ``1 / internal_rate_hz`` (fractions carry over to the next call),
+1 kHz as shipped, 200 Hz at the coarsest; ``feedback_latency_s`` rounds to whole
+sub-steps (none at 250 Hz for the shipped 2 ms).
 Nothing here reads a clock, draws random numbers or touches a bus.
 
 The sub-step runs on plain Python floats: with six joints a numpy version
@@ -129,7 +131,7 @@ class PlantParams:
         names = [j.name for j in self.joints]
         if len(set(names)) != len(names):
             raise Invalid("joints", names, "unique joint names")
-        check_range("internal_rate_hz", self.internal_rate_hz, 1000.0, 100000.0, "Hz")
+        check_range("internal_rate_hz", self.internal_rate_hz, 200.0, 100000.0, "Hz")
         check_positive("command_timeout_s", self.command_timeout_s, "a timeout > 0 s")
         check_range("feedback_latency_s", self.feedback_latency_s, 0.0, 1.0, "s")
         for i, j in enumerate(self.joints):

@@ -57,6 +57,7 @@ from .conftest import (
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "hwconfig" / "orion7p.yaml"
+PLANT = REPO / "hwconfig" / "sim_plant.yaml"
 DBC = REPO / "hwconfig" / "orion7p.dbc"
 ARM, NAV = "vcan0", "vcan1"
 CHANNEL_MAP = f"arm={ARM},nav={NAV}"
@@ -105,6 +106,8 @@ class RateProfile:
     status_hz: float = 10.0
     #: The daemon's workspace-margin walk rate (a walk step per tick).
     margin_hz: float = 50.0
+    #: orion-sim's plant sub-step rate (``internal_rate_hz`` of hwconfig/sim_plant.yaml).
+    plant_hz: float = 1000.0
 
 
 #: The shipped configuration's rates: where the kernel has vcan (a real machine).
@@ -134,8 +137,22 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: p99 a whole period) where a fast one had given 49 and 53 % and 20.05 Hz. Every frame
 #: is a system call into the emulated kernel for its sender, each receiver and the
 #: three recorders, so the input frames are what was cut; the command rate stays.
+#: The simulated arm sub-steps at 250 Hz instead of 1 kHz: its plant was most of the
+#: simulator's own work (natively 11-12 ms of CPU per simulated second at 1 kHz against
+#: 3-4 ms at 250 Hz, same minute), and in virtual time the coarser step moves the tool
+#: by less than 0.01 cm (compensated paper_r10_10_10_s05: 1.117 -> 1.110 cm RMS |d|;
+#: paper_r20_20_00_s10: 6.441 -> 6.431 cm).
 TCG_GUEST = RateProfile(
-    "tcg-guest", 20.0, 10.0, 10.0, 0.1, 5.0, truth_hz=10.0, status_hz=5.0, margin_hz=10.0
+    "tcg-guest",
+    20.0,
+    10.0,
+    10.0,
+    0.1,
+    5.0,
+    truth_hz=10.0,
+    status_hz=5.0,
+    margin_hz=10.0,
+    plant_hz=250.0,
 )
 PROFILES = {p.name: p for p in (SHIPPED, TCG_GUEST)}
 #: VCAN_TIER_PROFILE names one; default: tcg-guest inside the tier's guest, else shipped.
@@ -483,7 +500,8 @@ def rig(can_utils: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) ->
             f"\norion-daemon up in {time.monotonic() - started:.1f} s; rate profile"
             f" {PROFILE.name}: commands {PROFILE.command_hz:g} Hz, compensation"
             f" {PROFILE.compensation_hz:g} Hz, predictor {PROFILE.predictor_hz:g} Hz,"
-            f" master and feedback every {1000 * PROFILE.input_period_s:g} ms; daemon at"
+            f" master and feedback every {1000 * PROFILE.input_period_s:g} ms, simulated"
+            f" plant at {PROFILE.plant_hz:g} Hz; daemon at"
             f" {rig.scheduling}"
         )
         yield rig
@@ -511,6 +529,15 @@ def profile_config(workdir: Path) -> Path:
     return path
 
 
+def profile_plant(workdir: Path) -> Path:
+    """The shipped simulated plant with the sub-step rate of :data:`PROFILE`."""
+    raw = yaml.safe_load(PLANT.read_text())
+    raw["internal_rate_hz"] = PROFILE.plant_hz
+    path = workdir / f"plant-{PROFILE.name}.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
 @pytest.fixture
 def with_sim(rig: Rig) -> Rig:
     """The module's rig with orion-sim running the scenario (started on first use)."""
@@ -532,6 +559,8 @@ def with_sim(rig: Rig) -> Rig:
             "10",
             "--truth-hz",
             f"{PROFILE.truth_hz:g}",
+            "--plant",
+            str(profile_plant(rig.workdir)),
         )
         rig.processes.append(rig.sim)
         rig.sim_scheduling = schedule_like_an_arm_controller(rig.sim)
