@@ -38,7 +38,9 @@ spacing from its kernel timestamps), ``lateness_p99_ms`` and ``overruns``
 bucket's upper edge), ``duration_s``, ``gc_max_ms`` (longest GC pause since
 the daemon started); besides, ``orionctl_status_ms`` (wall time of one
 ``orionctl status`` after the window), ``cpu_sys_pct``, ``compute_p99_ms``,
-``feeder_cpu_pct``, ``task_busy_pct`` (wall time inside each task's ticks, % of
+``feeder_cpu_pct``, ``steal_pct`` (the machine's CPU time stolen by the
+hypervisor over the window, % of all CPUs' time), ``compute_max_ms_by_task``
+(each task's longest tick since start), ``task_busy_pct`` (wall time inside each task's ticks, % of
 the window) and frame counts. ``no_inputs``: the daemon's CPU share
 with no inputs at all (bypass, timers only; ``--no-inputs S``). ``--json``
 prints ``{"runs": [...], "no_inputs": {...}, ...}``.
@@ -264,6 +266,15 @@ def proc_cpu_s(pid: int) -> tuple[float, float]:
     return int(fields[11]) / tck, int(fields[12]) / tck
 
 
+def machine_jiffies() -> tuple[int, int]:
+    """(steal, total) jiffies of every CPU since boot, from /proc/stat: the time the
+    hypervisor ran something else while a vCPU had work, which no priority here
+    can win back."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    steal = fields[7] if len(fields) > 7 else 0
+    return steal, sum(fields[:8])
+
+
 def proc_rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -459,6 +470,7 @@ def one_run(
             s0 = status(ctl)
             cpu0, w0 = proc_cpu_s(daemon.pid), time.monotonic()
             fcpu0 = time.process_time()
+            steal0 = machine_jiffies()
             spy = None
             if profile is not None:
                 # A sampling profile of the window (py-spy, dev extra), as collapsed stacks.
@@ -477,6 +489,7 @@ def one_run(
                 spy.wait()
             cpu1, w1 = proc_cpu_s(daemon.pid), time.monotonic()
             fcpu1 = time.process_time()
+            steal1 = machine_jiffies()
             s1 = status(ctl)
             rss = proc_rss_mb(daemon.pid)
             orionctl_ms = time_orionctl(ctl)
@@ -533,6 +546,10 @@ def one_run(
             3,
         ),
         "feeder_cpu_pct": round(100 * (fcpu1 - fcpu0) / window, 2),
+        "steal_pct": round(100 * (steal1[0] - steal0[0]) / max(1, steal1[1] - steal0[1]), 2),
+        "compute_max_ms_by_task": {
+            name: round(1e-3 * t["compute"]["max_us"], 3) for name, t in s1["tasks"].items()
+        },
         "task_busy_pct": task_busy_pct(s0["tasks"], s1["tasks"], window),
         "mode_end": s1["mode"],
         "exit_code": daemon.returncode,
