@@ -213,7 +213,11 @@ class HydraulicJoint:
         return _quantise(self.link if self.encoder_on_link else self.actuator, self._step)
 
     def step(self, setpoint: float) -> float:
-        """Advance one sub-step towards ``setpoint``; return the new encoder angle."""
+        """Advance one sub-step towards ``setpoint``; return the new encoder angle.
+
+        The model's definition, one sub-step at a time; :class:`ArmPlant` runs
+        the equivalent :meth:`run`.
+        """
         error = setpoint - self.enc
         u = self._kp_v * error
         if self._ki_v:
@@ -258,8 +262,8 @@ class HydraulicJoint:
         """:meth:`step` ``n`` times towards one ``setpoint``; the last ``keep`` encoder angles.
 
         The same arithmetic in the same order as ``n`` calls of :meth:`step`
-        (bit for bit: ``tests/test_sim_models.py``), on local variables:
-        attribute access is most of a sub-step's cost in CPython.
+        (bit for bit: ``tests/test_sim_models.py``), on local variables instead
+        of attributes (the saving is in the module docstring).
         """
         vmax, dt, alpha = self._vmax, self._dt, self._alpha
         kp_v, ki_v, db, db_scale = self._kp_v, self._ki_v, self._db, self._db_scale
