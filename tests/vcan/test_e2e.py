@@ -137,11 +137,13 @@ SHIPPED = RateProfile("shipped", 100.0, 50.0, 50.0, 0.01, 1.0)
 #: p99 a whole period) where a fast one had given 49 and 53 % and 20.05 Hz. Every frame
 #: is a system call into the emulated kernel for its sender, each receiver and the
 #: three recorders, so the input frames are what was cut; the command rate stays.
-#: The simulated arm sub-steps at 250 Hz instead of 1 kHz: its plant was most of the
-#: simulator's own work (natively 11-12 ms of CPU per simulated second at 1 kHz against
-#: 3-4 ms at 250 Hz, same minute), and in virtual time the coarser step moves the tool
-#: by less than 0.01 cm (compensated paper_r10_10_10_s05: 1.117 -> 1.110 cm RMS |d|;
-#: paper_r20_20_00_s10: 6.441 -> 6.431 cm).
+#: The simulated arm sub-steps at 250 Hz instead of 1 kHz. The simulator took as much of
+#: a vCPU as the daemon (49-58 % against 45-57 %), and its plant steps at 1 kHz whatever
+#: the frame rates: natively 11-12 ms of CPU per simulated second at 1 kHz against 3-4 ms
+#: at 250 Hz (same minute). In virtual time the coarser step moves the tool by less than
+#: 0.01 cm (compensated paper_r10_10_10_s05: 1.117 -> 1.110 cm RMS |d|;
+#: paper_r20_20_00_s10: 6.441 -> 6.431 cm). First guest run with it: simulator 42 %,
+#: daemon 56 % of a vCPU.
 TCG_GUEST = RateProfile(
     "tcg-guest",
     20.0,
