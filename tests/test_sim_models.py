@@ -196,8 +196,9 @@ def test_hard_stops_and_jaw_rate_limit() -> None:
 
 
 class ReferencePlant:
-    """The plant one sub-step at a time through :meth:`HydraulicJoint.step`, the
-    model's definition: what :meth:`ArmPlant.advance` must equal bit for bit."""
+    """The plant one sub-step at a time (:meth:`HydraulicJoint.step`), as
+    :meth:`ArmPlant.advance` stepped before it ran whole frames: what it must
+    equal bit for bit."""
 
     def __init__(self, params: PlantParams, q0: tuple[float, ...], jaw0: float) -> None:
         plant = ArmPlant(params, q0, jaw0)

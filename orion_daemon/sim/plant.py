@@ -43,8 +43,8 @@ arithmetic (measured on the shared 2-core box under load: ~9 µs per 1 ms
 sub-step for six joints in pure Python, ~35 µs vectorised with numpy).
 Between two commands the joints do not interact, so :meth:`ArmPlant.advance`
 runs each joint's sub-steps in one call on local variables
-(:meth:`HydraulicJoint.run`), bit for bit what one :meth:`HydraulicJoint.step`
-after another gives: 8.0 → 7.2 ms of CPU per simulated second with a command
+(:meth:`HydraulicJoint.run`), bit for bit what one sub-step after another
+(:meth:`HydraulicJoint.step`) gives: 8.0 → 7.2 ms of CPU per simulated second with a command
 every 10 ms, 7.9 → 6.4 ms every 100 ms (best of 5 runs of 20 s each, six joints).
 """
 
@@ -213,57 +213,15 @@ class HydraulicJoint:
         return _quantise(self.link if self.encoder_on_link else self.actuator, self._step)
 
     def step(self, setpoint: float) -> float:
-        """Advance one sub-step towards ``setpoint``; return the new encoder angle.
-
-        The model's definition, one sub-step at a time; :class:`ArmPlant` runs
-        the equivalent :meth:`run`.
-        """
-        error = setpoint - self.enc
-        u = self._kp_v * error
-        if self._ki_v:
-            u += self._ki_v * self.integral
-            if -1.0 < u < 1.0:  # conditional integration: no wind-up against saturation
-                self.integral += error * self._dt
-        if u > 1.0:
-            u = 1.0
-        elif u < -1.0:
-            u = -1.0
-        db = self._db
-        if u > db:
-            flow = (u - db) * self._db_scale
-        elif u < -db:
-            flow = (u + db) * self._db_scale
-        else:
-            flow = 0.0
-        v = self.velocity
-        v += self._alpha * (flow * self._vmax - v)
-        a = self.actuator + v * self._dt
-        if a >= self._qmax:
-            a = self._qmax
-            v = min(v, 0.0)
-        elif a <= self._qmin:
-            a = self._qmin
-            v = max(v, 0.0)
-        self.velocity = v
-        self.actuator = a
-        hb = self._half_backlash
-        link = self.link
-        if a - link > hb:
-            link = a - hb
-        elif link - a > hb:
-            link = a + hb
-        link = min(max(link, self._qmin), self._qmax)
-        self.link = link
-        enc = math.floor((link if self.encoder_on_link else a) / self._step + 0.5) * self._step
-        self.enc = enc
-        return enc
+        """Advance one sub-step towards ``setpoint``; return the new encoder angle."""
+        return self.run(setpoint, 1, 1)[0]
 
     def run(self, setpoint: float, n: int, keep: int) -> list[float]:
-        """:meth:`step` ``n`` times towards one ``setpoint``; the last ``keep`` encoder angles.
+        """``n`` sub-steps towards one ``setpoint``; the last ``keep`` encoder angles.
 
-        The same arithmetic in the same order as ``n`` calls of :meth:`step`
-        (bit for bit: ``tests/test_sim_models.py``), on local variables instead
-        of attributes (the saving is in the module docstring).
+        Any split of the ``n`` sub-steps gives the same state bit for bit
+        (``tests/test_sim_models.py``); the state lives in local variables
+        meanwhile (the saving is in the module docstring).
         """
         vmax, dt, alpha = self._vmax, self._dt, self._alpha
         kp_v, ki_v, db, db_scale = self._kp_v, self._ki_v, self._db, self._db_scale
@@ -278,7 +236,7 @@ class HydraulicJoint:
             u = kp_v * error
             if ki_v:
                 u += ki_v * integral
-                if -1.0 < u < 1.0:
+                if -1.0 < u < 1.0:  # conditional integration: no wind-up against saturation
                     integral += error * dt
             if u > 1.0:
                 u = 1.0
